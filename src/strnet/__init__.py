@@ -1,0 +1,33 @@
+"""strnet: goal-image visual navigation with STRNet, NoMaD and ViNT.
+
+The public API (DESIGN.md section 3) is imported lazily so that `import strnet` stays fast:
+
+    strnet.build_policy(arch, **config)          # "strnet", "nomad", "vint"
+    strnet.build_policy_from_yaml(path)          # reference strnetnew.yaml / nomad.yaml / vint.yaml
+    strnet.load_official(path_or_state_dict, arch=None, **config)
+    strnet.save_official(policy, path)
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+__version__ = "0.1.0"
+
+_LAZY = {
+    "build_policy": "strnet.models.policy",
+    "build_policy_from_yaml": "strnet.models.policy",
+    "list_policies": "strnet.models.policy",
+    "NavPolicy": "strnet.models.policy",
+    "load_official": "strnet.models.official",
+    "save_official": "strnet.models.official",
+}
+
+__all__ = sorted(_LAZY) + ["__version__"]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'strnet' has no attribute {name!r}")

@@ -1,0 +1,49 @@
+"""The `strnet` command line.
+
+Each area of the package contributes its sub-commands from its own `commands` module, which defines
+`register(subparsers)`; this file only collects them, so `import strnet.cli` stays fast and an area's
+heavy dependencies are imported when its command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# Modules that define `register(subparsers)`; each adds one or more sub-commands.
+COMMAND_MODULES = [
+    "strnet.models.commands",
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="strnet",
+        description="Goal-image visual navigation: models, data, training, benchmark and deployment.",
+    )
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    subparsers.required = True
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(subparsers)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        result = args.func(args)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except (ValueError, FileNotFoundError, KeyError, RuntimeError) as error:
+        # Library errors carry the offending file/key/value; show them without a traceback.
+        message = error.args[0] if isinstance(error, KeyError) and error.args else error
+        print(f"strnet {args.command}: error: {message}", file=sys.stderr)
+        return 2
+    return int(result or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
