@@ -1,0 +1,1 @@
+"""Policies and their building blocks (DESIGN.md section 4)."""

@@ -1,0 +1,72 @@
+"""DDPM sampling and action normalisation (DESIGN.md section 4, "Diffusion").
+
+The reference recipe: 10 steps, `squaredcos_cap_v2` betas, x0 clipped to [-1, 1], epsilon
+prediction, fixed-small variance; diffusers' `DDPMScheduler` with those arguments matches it exactly.
+Actions are deltas between consecutive waypoints, normalised per dimension to [-1, 1] with the
+dataset's action_stats; sampling inverts that and cumulative-sums to waypoints.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+
+NoiseFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+def make_scheduler(num_diffusion_iters: int):
+    """The reference DDPM scheduler (diffusers), with its timesteps set for sampling."""
+    from diffusers import DDPMScheduler
+
+    scheduler = DDPMScheduler(
+        num_train_timesteps=num_diffusion_iters,
+        beta_schedule="squaredcos_cap_v2",
+        clip_sample=True,
+        prediction_type="epsilon",
+    )
+    scheduler.set_timesteps(num_diffusion_iters)
+    return scheduler
+
+
+def normalize_deltas(deltas: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
+    """(..., 2) deltas in [low, high] -> [-1, 1]."""
+    return (deltas - low) / (high - low) * 2 - 1
+
+
+def unnormalize_deltas(normalized: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
+    """(..., 2) values in [-1, 1] -> deltas in [low, high]."""
+    return (normalized + 1) / 2 * (high - low) + low
+
+
+def waypoints_to_deltas(waypoints: torch.Tensor) -> torch.Tensor:
+    """(B, L, 2) waypoints -> (B, L, 2) deltas; the first delta is the first waypoint (a zero is prepended)."""
+    return torch.diff(waypoints, dim=1, prepend=torch.zeros_like(waypoints[:, :1]))
+
+
+def deltas_to_waypoints(deltas: torch.Tensor) -> torch.Tensor:
+    """(..., L, 2) deltas -> waypoints by cumulative sum over L."""
+    return torch.cumsum(deltas, dim=-2)
+
+
+def ddpm_sample(
+    noise_fn: NoiseFn,
+    cond: torch.Tensor,
+    x: torch.Tensor,
+    scheduler,
+    generator: torch.Generator | None = None,
+    on_step: Callable[[int, dict], None] | None = None,
+) -> torch.Tensor:
+    """Run the reverse diffusion from x (N, L, 2) given cond (N, D); returns normalised deltas.
+
+    The step noise is drawn from `generator` after each noise prediction (diffusers draws it only
+    for t > 0), so a seeded generator that also drew x reproduces the reference sampler exactly.
+    `on_step(t, record)` receives eps, x_prev and pred_x0 of every step.
+    """
+    for t in scheduler.timesteps:
+        eps = noise_fn(x, t.to(x.device), cond)
+        out = scheduler.step(eps, t, x, generator=generator)
+        if on_step is not None:
+            on_step(int(t), {"eps": eps, "x_prev": out.prev_sample, "pred_x0": out.pred_original_sample})
+        x = out.prev_sample
+    return x

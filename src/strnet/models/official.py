@@ -1,0 +1,300 @@
+"""Read and write checkpoints in the reference key layouts (shared/fixtures/README.md).
+
+STRNet and NoMaD: flat state dicts whose keys start with `vision_encoder.`, `noise_pred_net.` or
+`dist_pred_net.` (also wrapped under `model`, `module.`-prefixed from DataParallel, `ema_*.pth`).
+ViNT: keys at the top level, usually inside a pickled `{"model": <module object>, ...}`; that file
+needs full unpickling, which runs code from the file, so it only happens with `trust_pickle=True`.
+
+Loading is strict: every missing, unexpected or mis-shaped key is an error that names the keys with
+their expected and found shapes and says what the file looks like. Keys the reference carries but
+never uses (EfficientNet `_fc`, the transformer template `sa_layer`) are accepted, kept aside (not
+as parameters) and written back by `save_official`. Config values readable off the weights are
+inferred; an explicit value that contradicts the file is an error.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import pickle
+import re
+import tempfile
+from collections import OrderedDict
+from pathlib import Path
+from typing import Any, Mapping
+
+import torch
+from torch import nn
+
+from strnet.models.policy import build_policy
+
+UNUSED_KEY = re.compile(r"(^|\.)(_fc\.(weight|bias)|sa_layer\..+)$")
+# Our additions to the reference modules (not in the official layout).
+EXTENSION_KEYS = ("vision_encoder.goal_null_token",)
+ARCH_MARKERS = {
+    "strnet": "vision_encoder.final_proj.1.weight",
+    "nomad": "vision_encoder.compress_obs_enc.weight",
+    "vint": "decoder.output_layers.0.weight",
+}
+TRUNK_PREFIXES = {
+    "strnet": ("vision_encoder.obs_encoder.", "vision_encoder.goal_encoder."),
+    "nomad": ("vision_encoder.obs_encoder.", "vision_encoder.goal_encoder."),
+    "vint": ("obs_encoder.", "goal_encoder."),
+}
+TEMPLATE_PREFIXES = {"nomad": ("vision_encoder.sa_layer.", "vision_encoder.sa_encoder."), "vint": ("decoder.sa_layer.", "decoder.sa_decoder.")}
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that does not match the requested architecture/config."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading files
+
+
+class _StandInModule(nn.Module):
+    """Takes the place of a class the pickle names but this environment cannot import.
+
+    nn.Module's __setstate__ restores parameters, buffers and sub-modules, so `state_dict()` works;
+    nothing from the file is executed beyond what full unpickling already implies.
+    """
+
+    def forward(self, *args: Any, **kwargs: Any) -> Any:
+        raise RuntimeError("a module read from a foreign pickle only provides its weights")
+
+
+class _TolerantUnpickler(pickle.Unpickler):
+    def find_class(self, module: str, name: str) -> Any:
+        try:
+            return super().find_class(module, name)
+        except (ImportError, AttributeError):
+            return type(name, (_StandInModule,), {"__module__": module})
+
+
+class _TolerantPickleModule:
+    Unpickler = _TolerantUnpickler
+    load = pickle.load
+    __name__ = "strnet_tolerant_pickle"
+
+
+def read_state_dict(source: str | Path | Mapping[str, Any], trust_pickle: bool = False) -> tuple[dict[str, torch.Tensor], str]:
+    """A checkpoint file or object -> (flat state dict, description of where it came from)."""
+    if isinstance(source, Mapping):
+        return _unwrap(source, "the given state dict"), "the given state dict"
+    path = Path(source)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint not found: {path}")
+    if path.suffix == ".safetensors":
+        from safetensors.torch import load_file
+
+        return dict(load_file(str(path))), str(path)
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as error:
+        if not trust_pickle:
+            raise CheckpointError(
+                f"{path} holds pickled Python objects (e.g. a whole ViNT module saved by the reference "
+                f"trainer). Unpickling runs code from the file, so strnet refuses it by default. If you "
+                f"trust the file, pass trust_pickle=True (CLI: --trust-pickle); better, convert it once "
+                f"with `strnet export-official` and share the weights-only file. ({error})"
+            ) from None
+        obj = torch.load(path, map_location="cpu", weights_only=False, pickle_module=_TolerantPickleModule)
+    except (RuntimeError, EOFError, OSError) as error:
+        raise CheckpointError(f"{path} is not a readable PyTorch checkpoint: {error}") from None
+    return _unwrap(obj, str(path)), str(path)
+
+
+def _unwrap(obj: Any, where: str) -> dict[str, torch.Tensor]:
+    if isinstance(obj, nn.Module):
+        obj = obj.state_dict()
+    if isinstance(obj, Mapping):
+        for key in ("model", "state_dict", "ema"):
+            if key in obj and not isinstance(obj[key], torch.Tensor):
+                return _unwrap(obj[key], where)
+    if not isinstance(obj, Mapping) or not all(isinstance(v, torch.Tensor) for v in obj.values()):
+        raise CheckpointError(f"{where}: expected a state dict of tensors (or one wrapped under 'model'), found {type(obj).__name__}")
+    state = dict(obj)
+    if state and all(k.startswith("module.") for k in state):
+        state = {k[len("module."):]: v for k, v in state.items()}
+    return state
+
+
+# ---------------------------------------------------------------------------------------------
+# Inferring the architecture and config
+
+
+def detect_arch(state: Mapping[str, torch.Tensor]) -> str | None:
+    for arch, marker in ARCH_MARKERS.items():
+        if marker in state:
+            return arch
+    return None
+
+
+def _count(state: Mapping[str, torch.Tensor], pattern: str) -> int:
+    regex = re.compile(pattern)
+    return len({m.group(1) for k in state if (m := regex.match(k))})
+
+
+def infer_config(state: Mapping[str, torch.Tensor], arch: str) -> dict[str, Any]:
+    """Config values that the weights determine (context size, encoding size, layers, K, ...)."""
+    config: dict[str, Any] = {}
+    if arch in ("strnet", "nomad"):
+        levels = _count(state, r"noise_pred_net\.down_modules\.(\d+)\.0\.blocks\.0\.block\.0\.weight")
+        config["down_dims"] = [int(state[f"noise_pred_net.down_modules.{i}.0.blocks.0.block.0.weight"].shape[0]) for i in range(levels)]
+    if arch == "strnet":
+        proj = state["vision_encoder.final_proj.1.weight"]
+        config["encoding_size"] = d = int(proj.shape[0])
+        config["context_size"] = int(proj.shape[1]) // d - 2
+        layers = _count(state, r"vision_encoder\.st_gnn\.(\d+)\.")
+        has_spatial = any(".spatial_grapher." in k for k in state)
+        has_temporal = any(".mr_conv." in k for k in state)
+        if layers:
+            config["gnn_layers"] = layers
+            config["spatial_aggregation"] = has_spatial
+            config["temporal_fusion"] = has_temporal
+            if has_temporal:
+                config["K_list"] = [int(state[f"vision_encoder.st_gnn.{i}.mr_conv.scale_weights"].shape[0]) for i in range(layers)]
+        else:
+            config["spatial_aggregation"] = config["temporal_fusion"] = False
+    elif arch == "nomad":
+        config["encoding_size"] = d = int(state["vision_encoder.compress_obs_enc.weight"].shape[0])
+        config["context_size"] = int(state["vision_encoder.positional_encoding.pos_enc"].shape[1]) - 2
+        config["mha_num_attention_layers"] = _count(state, r"vision_encoder\.sa_encoder\.layers\.(\d+)\.")
+        config["mha_ff_dim_factor"] = int(state["vision_encoder.sa_encoder.layers.0.linear1.weight"].shape[0]) // d
+    elif arch == "vint":
+        config["obs_encoding_size"] = d = int(state["compress_obs_enc.weight"].shape[0])
+        config["context_size"] = int(state["decoder.positional_encoding.pos_enc"].shape[1]) - 2
+        config["mha_num_attention_layers"] = _count(state, r"decoder\.sa_decoder\.layers\.(\d+)\.")
+        config["mha_ff_dim_factor"] = int(state["decoder.sa_decoder.layers.0.linear1.weight"].shape[0]) // d
+        config["late_fusion"] = int(state["goal_encoder._conv_stem.weight"].shape[1]) == 3
+    return config
+
+
+def _resolve_vint_actions(state: Mapping[str, torch.Tensor], config: dict[str, Any]) -> None:
+    """The action head has len_traj_pred * (4 if learn_angle else 2) outputs; pick the split."""
+    outputs = int(state["action_predictor.0.weight"].shape[0])
+    if "learn_angle" in config:
+        params = 4 if config["learn_angle"] else 2
+    elif "len_traj_pred" in config:
+        params = outputs // int(config["len_traj_pred"])
+    else:
+        params = 4 if outputs % 4 == 0 else 2
+    if params not in (2, 4) or outputs % params:
+        raise CheckpointError(f"action_predictor has {outputs} outputs, which do not split into waypoints of 2 or 4 values")
+    implied = {"learn_angle": params == 4, "len_traj_pred": outputs // params}
+    for key, value in implied.items():
+        if key in config and config[key] != value:
+            raise CheckpointError(f"the file's action_predictor ({outputs} outputs) implies {key}={value}, but {key}={config[key]!r} was given")
+        config[key] = value
+
+
+# ---------------------------------------------------------------------------------------------
+# Loading and saving
+
+
+def load_official(
+    source: str | Path | Mapping[str, Any], arch: str | None = None, trust_pickle: bool = False, **config: Any
+) -> nn.Module:
+    """A reference checkpoint (path or state dict) -> an eval-mode policy with its weights."""
+    state, where = read_state_dict(source, trust_pickle=trust_pickle)
+    detected = detect_arch(state)
+    if detected is None:
+        sample = ", ".join(list(state)[:5])
+        raise CheckpointError(f"{where}: not a STRNet, NoMaD or ViNT checkpoint (first keys: {sample})")
+    if arch is not None and arch != detected:
+        raise CheckpointError(f"{where}: asked for arch={arch!r}, but the file is a {detected} checkpoint")
+    inferred = infer_config(state, detected)
+    for key, value in config.items():
+        if key in inferred and _normalise(inferred[key]) != _normalise(value):
+            raise CheckpointError(f"{where}: {key}={value!r} was given, but the file has {key}={inferred[key]!r}")
+    merged = {**inferred, **config}
+    if detected == "vint":
+        _resolve_vint_actions(state, merged)
+    policy = build_policy(detected, **merged)
+    unused = {k: v for k, v in state.items() if UNUSED_KEY.search(k)}
+    weights = {k: v for k, v in state.items() if k not in unused}
+    _check_layout(policy, weights, where, merged)
+    policy.load_state_dict(weights, strict=False)
+    policy.official_unused = unused
+    return policy.eval()
+
+
+def _normalise(value: Any) -> Any:
+    return list(value) if isinstance(value, (list, tuple)) else value
+
+
+def _check_layout(policy: nn.Module, weights: Mapping[str, torch.Tensor], where: str, config: Mapping[str, Any]) -> None:
+    expected = {k: v for k, v in policy.state_dict().items() if k not in EXTENSION_KEYS}
+    missing = [k for k in expected if k not in weights]
+    unexpected = [k for k in weights if k not in expected]
+    mismatched = [k for k in expected if k in weights and tuple(weights[k].shape) != tuple(expected[k].shape)]
+    if not (missing or unexpected or mismatched):
+        return
+    lines = [f"{where} does not match a {policy.arch} policy with config {dict(config)}:"]
+    for k in mismatched[:5]:
+        lines.append(f"  shape of {k}: expected {tuple(expected[k].shape)}, found {tuple(weights[k].shape)}")
+    for k in missing[:5]:
+        lines.append(f"  missing {k} (expected shape {tuple(expected[k].shape)})")
+    for k in unexpected[:5]:
+        lines.append(f"  unexpected {k} (shape {tuple(weights[k].shape)})")
+    counts = f"{len(mismatched)} mismatched, {len(missing)} missing, {len(unexpected)} unexpected"
+    lines.append(f"  ({counts}; the file looks like {detect_arch(weights) or 'an unknown architecture'} with {infer_config_safe(weights)})")
+    raise CheckpointError("\n".join(lines))
+
+
+def infer_config_safe(state: Mapping[str, torch.Tensor]) -> dict[str, Any]:
+    arch = detect_arch(state)
+    try:
+        return infer_config(state, arch) if arch else {}
+    except KeyError as error:
+        return {"incomplete": str(error)}
+
+
+def official_state_dict(policy: nn.Module) -> "OrderedDict[str, torch.Tensor]":
+    """The policy's weights in the reference layout, unused reference keys included, in reference order."""
+    own = OrderedDict((k, v.detach().cpu()) for k, v in policy.state_dict().items() if k not in EXTENSION_KEYS)
+    unused = dict(getattr(policy, "official_unused", {}) or {})
+    arch = policy.arch
+    out: "OrderedDict[str, torch.Tensor]" = OrderedDict()
+    trunks = list(TRUNK_PREFIXES[arch])
+    template = TEMPLATE_PREFIXES.get(arch)
+    keys = list(own)
+    for i, key in enumerate(keys):
+        if template and key.startswith(template[1]) and not any(k.startswith(template[0]) for k in out):
+            layer0 = template[1] + "layers.0."
+            for name in [k for k in keys if k.startswith(layer0)]:
+                unused_key = template[0] + name[len(layer0):]
+                out[unused_key] = unused.get(unused_key, torch.zeros_like(own[name]))
+        out[key] = own[key]
+        for prefix in trunks:
+            is_last_of_trunk = key.startswith(prefix) and (i + 1 == len(keys) or not keys[i + 1].startswith(prefix))
+            if is_last_of_trunk:
+                features = own[prefix + "_conv_head.weight"].shape[0]
+                out[prefix + "_fc.weight"] = unused.get(prefix + "_fc.weight", torch.zeros(1000, features))
+                out[prefix + "_fc.bias"] = unused.get(prefix + "_fc.bias", torch.zeros(1000))
+    return out
+
+
+def save_official(policy: nn.Module, path: str | Path) -> Path:
+    """Write the policy as a flat reference-layout state dict (`torch.save`), atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    buffer = io.BytesIO()
+    torch.save(official_state_dict(policy), buffer)
+    atomic_write_bytes(path, buffer.getvalue())
+    return path
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write to a temporary file in the same folder, fsync, then rename over `path`."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise

@@ -1,0 +1,200 @@
+"""Navigation policies behind one API (DESIGN.md section 3).
+
+`NavPolicy` joins a vision encoder, the 1-D UNet noise predictor and the distance head; its
+attribute names (`vision_encoder`, `noise_pred_net`, `dist_pred_net`) give the official key layout.
+`VintPolicy` is ViNT with the same query methods. `build_policy(name, **config)` looks the name up
+in the `POLICIES` registry.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Callable
+
+import torch
+from torch import nn
+
+from strnet.config import (
+    NomadConfig,
+    PolicyConfig,
+    StrnetConfig,
+    VintConfig,
+    make_policy_config,
+    policy_config_from_yaml,
+)
+from strnet.models import diffusion
+from strnet.models.heads import DistanceHead
+from strnet.models.nomad import NoMaDEncoder
+from strnet.models.strnet import STRNetEncoder
+from strnet.models.unet1d import ConditionalUnet1D
+from strnet.models.vint import ViNT
+from strnet.registry import Registry
+
+POLICIES: Registry[Callable[[PolicyConfig], nn.Module]] = Registry("policy")
+
+
+class NavPolicy(nn.Module):
+    """Diffusion navigation policy: condition = encoder(frames, goal); waypoints by DDPM; distance head."""
+
+    def __init__(self, config: PolicyConfig, vision_encoder: nn.Module) -> None:
+        super().__init__()
+        self.config = config
+        self.vision_encoder = vision_encoder
+        self.noise_pred_net = ConditionalUnet1D(
+            input_dim=2, global_cond_dim=config.encoding_size, down_dims=tuple(config.down_dims)
+        )
+        self.dist_pred_net = DistanceHead(config.encoding_size)
+        # Action ranges travel with the config (config.yaml next to every checkpoint), not the weights,
+        # so the official key layout stays exact.
+        stats = config.action_stats
+        self.register_buffer("action_min", torch.tensor(stats["min"], dtype=torch.float32), persistent=False)
+        self.register_buffer("action_max", torch.tensor(stats["max"], dtype=torch.float32), persistent=False)
+        self.noise_scheduler = diffusion.make_scheduler(config.num_diffusion_iters)
+
+    @property
+    def arch(self) -> str:
+        return self.config.arch
+
+    # The encoder factorisation (deployment caches the first two).
+    def encode_observations(self, frames: torch.Tensor) -> torch.Tensor:
+        """frames (N, 3, H, W) -> (N, D)."""
+        return self.vision_encoder.encode_observations(frames)
+
+    def encode_goals(self, current_frame: torch.Tensor, goal_img: torch.Tensor) -> torch.Tensor:
+        """current_frame (B, 3, H, W), goal_img (B, 3, H, W) -> (B, D)."""
+        return self.vision_encoder.encode_goals(current_frame, goal_img)
+
+    def fuse(self, obs_tokens: torch.Tensor, goal_tokens: torch.Tensor, goal_mask: torch.Tensor | None = None) -> torch.Tensor:
+        """obs_tokens (B, c+1, D), goal_tokens (B, D), goal_mask (B,) -> (B, D)."""
+        return self.vision_encoder.fuse(obs_tokens, goal_tokens, goal_mask)
+
+    def encode(self, obs_img: torch.Tensor, goal_img: torch.Tensor, goal_mask: torch.Tensor | None = None) -> torch.Tensor:
+        """obs_img (B, 3*(c+1), H, W) oldest first, goal_img (B, 3, H, W), ImageNet-normalised -> (B, D)."""
+        return self.vision_encoder(obs_img, goal_img, goal_mask)
+
+    def predict_noise(self, sample: torch.Tensor, timestep: torch.Tensor | int, cond: torch.Tensor) -> torch.Tensor:
+        """sample (B, L, 2), timestep (B,) or scalar, cond (B, D) -> predicted noise (B, L, 2)."""
+        return self.noise_pred_net(sample, timestep, cond)
+
+    def predict_distance(self, cond: torch.Tensor) -> torch.Tensor:
+        """cond (B, D) -> temporal distance (B, 1)."""
+        return self.dist_pred_net(cond)
+
+    def waypoints_from_normalized(self, normalized_deltas: torch.Tensor) -> torch.Tensor:
+        """(..., L, 2) normalised deltas -> waypoints in units of metric_waypoint_spacing."""
+        deltas = diffusion.unnormalize_deltas(normalized_deltas, self.action_min, self.action_max)
+        return diffusion.deltas_to_waypoints(deltas)
+
+    @torch.no_grad()
+    def sample_from_cond(
+        self, cond: torch.Tensor, num_samples: int = 8, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """cond (B, D) -> waypoints (B, num_samples, L, 2) by DDPM sampling."""
+        b = cond.shape[0]
+        cond = cond.repeat_interleave(num_samples, dim=0)
+        shape = (b * num_samples, self.config.len_traj_pred, 2)
+        gen_device = generator.device if generator is not None else cond.device
+        x = torch.randn(shape, generator=generator, device=gen_device, dtype=cond.dtype).to(cond.device)
+        normalized = diffusion.ddpm_sample(self.predict_noise, cond, x, self.noise_scheduler, generator)
+        return self.waypoints_from_normalized(normalized).reshape(b, num_samples, *shape[1:])
+
+    @torch.no_grad()
+    def sample_actions(
+        self,
+        obs_img: torch.Tensor,
+        goal_img: torch.Tensor,
+        num_samples: int = 8,
+        goal_mask: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """-> waypoints (B, num_samples, L, 2): cumulative sums of unnormalised deltas."""
+        return self.sample_from_cond(self.encode(obs_img, goal_img, goal_mask), num_samples, generator)
+
+
+class VintPolicy(ViNT):
+    """ViNT with the NavPolicy query methods; official keys sit at the top level."""
+
+    def __init__(self, config: VintConfig) -> None:
+        super().__init__(
+            context_size=config.context_size,
+            len_traj_pred=config.len_traj_pred,
+            learn_angle=config.learn_angle,
+            obs_encoding_size=config.obs_encoding_size,
+            late_fusion=config.late_fusion,
+            mha_num_attention_heads=config.mha_num_attention_heads,
+            mha_num_attention_layers=config.mha_num_attention_layers,
+            mha_ff_dim_factor=config.mha_ff_dim_factor,
+            obs_encoder=config.obs_encoder,
+        )
+        self.config = config
+
+    @property
+    def arch(self) -> str:
+        return self.config.arch
+
+    @torch.no_grad()
+    def sample_from_cond(self, cond: torch.Tensor, num_samples: int = 8, generator: torch.Generator | None = None) -> torch.Tensor:
+        """ViNT regresses one trajectory; it is repeated num_samples times: (B, num_samples, L, 2)."""
+        positions = self.predict_actions(cond)[..., :2]
+        return positions[:, None].expand(-1, num_samples, -1, -1).clone()
+
+    @torch.no_grad()
+    def sample_actions(
+        self,
+        obs_img: torch.Tensor,
+        goal_img: torch.Tensor,
+        num_samples: int = 8,
+        goal_mask: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        return self.sample_from_cond(self.encode(obs_img, goal_img, goal_mask), num_samples, generator)
+
+
+@POLICIES.register("strnet")
+def _build_strnet(config: StrnetConfig) -> NavPolicy:
+    encoder = STRNetEncoder(
+        context_size=config.context_size,
+        encoding_size=config.encoding_size,
+        gnn_layers=config.gnn_layers,
+        K_list=tuple(config.K_list),
+        spatial_aggregation=config.spatial_aggregation,
+        temporal_fusion=config.temporal_fusion,
+        obs_encoder=config.obs_encoder,
+    )
+    return NavPolicy(config, encoder)
+
+
+@POLICIES.register("nomad")
+def _build_nomad(config: NomadConfig) -> NavPolicy:
+    encoder = NoMaDEncoder(
+        context_size=config.context_size,
+        encoding_size=config.encoding_size,
+        mha_num_attention_heads=config.mha_num_attention_heads,
+        mha_num_attention_layers=config.mha_num_attention_layers,
+        mha_ff_dim_factor=config.mha_ff_dim_factor,
+        obs_encoder=config.obs_encoder,
+    )
+    return NavPolicy(config, encoder)
+
+
+@POLICIES.register("vint")
+def _build_vint(config: VintConfig) -> VintPolicy:
+    return VintPolicy(config)
+
+
+def list_policies() -> list[str]:
+    return POLICIES.names()
+
+
+def build_policy_from_config(config: PolicyConfig) -> nn.Module:
+    return POLICIES.build(config.arch, config)
+
+
+def build_policy(arch: str, **config: Any) -> nn.Module:
+    """A freshly initialised policy; `config` keys are the reference YAML keys."""
+    return build_policy_from_config(make_policy_config(arch, **config))
+
+
+def build_policy_from_yaml(path: str | Path) -> nn.Module:
+    """A policy from a reference training YAML (strnetnew.yaml, nomad.yaml, vint.yaml) or ours."""
+    return build_policy_from_config(policy_config_from_yaml(path))
