@@ -1,0 +1,255 @@
+"""Dataclass configs of the GNM data pipeline, read from the reference YAML keys (STYLE.md rule 2).
+
+Two levels, as in the reference training YAML (nomad.yaml, strnetnew.yaml):
+
+* `SamplingConfig`: what every dataset shares: `context_size`, `len_traj_pred`, `learn_angle`,
+  `image_size` (width, height), `normalize`, the goal-distance range `distance: {min_dist_cat,
+  max_dist_cat}` and the action range `action: {min_dist_cat, max_dist_cat}`.
+* `DatasetConfig`: one entry of the `datasets:` mapping: `data_folder`, `train`, `test`, `end_slack`,
+  `goals_per_obs`, `negative_mining`, `waypoint_spacing`; plus two keys of ours, `weight` (sampling
+  weight when datasets are mixed) and `metric_waypoint_spacing` (defaults to the value in
+  `data_config.yaml` for the dataset's name).
+
+Every value is checked in `__post_init__`; errors name the key, the value and what is expected.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from importlib import resources
+from pathlib import Path
+from typing import Any, Mapping
+
+DATA_CONFIG_RESOURCE = "data_config.yaml"
+
+_SAMPLING_KEYS = {
+    "context_size",
+    "len_traj_pred",
+    "learn_angle",
+    "image_size",
+    "normalize",
+    "context_type",
+}
+_DATASET_KEYS = {
+    "data_folder",
+    "train",
+    "test",
+    "end_slack",
+    "goals_per_obs",
+    "negative_mining",
+    "waypoint_spacing",
+    "metric_waypoint_spacing",
+    "weight",
+}
+
+
+def _require_int(owner: str, key: str, value: Any, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"{owner}: {key} must be an integer >= {minimum}, got {value!r}")
+    return value
+
+
+def _require_bool(owner: str, key: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise ValueError(f"{owner}: {key} must be true or false, got {value!r}")
+    return value
+
+
+def load_data_config(path: str | Path | None = None) -> dict[str, Any]:
+    """The per-dataset constants: the packaged `data_config.yaml`, or the YAML file at `path`."""
+    import yaml
+
+    if path is None:
+        text = resources.files("strnet.data").joinpath(DATA_CONFIG_RESOURCE).read_text()
+        source = f"strnet/data/{DATA_CONFIG_RESOURCE}"
+    else:
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: data config file not found")
+        text, source = path.read_text(), str(path)
+    config = yaml.safe_load(text)
+    if not isinstance(config, dict):
+        raise ValueError(f"{source}: expected a mapping of dataset names, found {type(config).__name__}")
+    return config
+
+
+def metric_waypoint_spacing(name: str, data_config: Mapping[str, Any] | None = None) -> float:
+    """`metric_waypoint_spacing` of a named dataset in data_config.yaml.
+
+    Raises:
+        KeyError naming the dataset and the known names when it has no entry.
+    """
+    data_config = load_data_config() if data_config is None else data_config
+    entry = data_config.get(name)
+    if not isinstance(entry, Mapping) or "metric_waypoint_spacing" not in entry:
+        known = sorted(k for k, v in data_config.items() if isinstance(v, Mapping) and "metric_waypoint_spacing" in v)
+        raise KeyError(
+            f"dataset {name!r} has no metric_waypoint_spacing in data_config.yaml (known: {', '.join(known)}); "
+            "set metric_waypoint_spacing in its dataset entry"
+        )
+    return float(entry["metric_waypoint_spacing"])
+
+
+def action_stats(data_config: Mapping[str, Any] | None = None) -> dict[str, list[float]]:
+    """The action normalisation range {"min": [x, y], "max": [x, y]} from data_config.yaml."""
+    data_config = load_data_config() if data_config is None else data_config
+    stats = data_config.get("action_stats")
+    if not isinstance(stats, Mapping) or "min" not in stats or "max" not in stats:
+        raise KeyError("data_config.yaml: action_stats with keys 'min' and 'max' is missing")
+    return {"min": [float(v) for v in stats["min"]], "max": [float(v) for v in stats["max"]]}
+
+
+@dataclass
+class SamplingConfig:
+    """How samples are cut from trajectories; shared by all datasets of a training run.
+
+    Distances are in *categories*: a goal `d` categories ahead is `d * waypoint_spacing` frames ahead.
+    """
+
+    context_size: int = 3
+    len_traj_pred: int = 8
+    learn_angle: bool = False
+    image_size: tuple[int, int] = (96, 96)  # (width, height), as in the reference YAML
+    normalize: bool = True  # divide action labels by metric_waypoint_spacing * waypoint_spacing
+    normalize_images: bool = True  # ImageNet mean/std on the output images
+    min_dist_cat: int = 0
+    max_dist_cat: int = 20
+    min_action_distance: int = 3
+    max_action_distance: int = 20
+    context_type: str = "temporal"
+    seed: int = 0
+    cache_frames: bool = True
+    cache_dir: str | None = None
+
+    def __post_init__(self) -> None:
+        owner = "SamplingConfig"
+        _require_int(owner, "context_size", self.context_size, 0)
+        _require_int(owner, "len_traj_pred", self.len_traj_pred, 1)
+        _require_bool(owner, "learn_angle", self.learn_angle)
+        _require_bool(owner, "normalize", self.normalize)
+        _require_bool(owner, "normalize_images", self.normalize_images)
+        _require_bool(owner, "cache_frames", self.cache_frames)
+        size = tuple(self.image_size) if isinstance(self.image_size, (list, tuple)) else None
+        if size is None or len(size) != 2 or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size):
+            raise ValueError(f"{owner}: image_size must be [width, height] of positive integers, got {self.image_size!r}")
+        self.image_size = size  # type: ignore[assignment]
+        _require_int(owner, "distance.min_dist_cat", self.min_dist_cat, 0)
+        _require_int(owner, "distance.max_dist_cat", self.max_dist_cat, 0)
+        if self.min_dist_cat > self.max_dist_cat:
+            raise ValueError(
+                f"{owner}: distance.min_dist_cat ({self.min_dist_cat}) must be <= distance.max_dist_cat ({self.max_dist_cat})"
+            )
+        _require_int(owner, "action.min_dist_cat", self.min_action_distance, 0)
+        _require_int(owner, "action.max_dist_cat", self.max_action_distance, 0)
+        if self.min_action_distance > self.max_action_distance:
+            raise ValueError(
+                f"{owner}: action.min_dist_cat ({self.min_action_distance}) must be <= "
+                f"action.max_dist_cat ({self.max_action_distance})"
+            )
+        if self.context_type != "temporal":
+            raise ValueError(f"{owner}: context_type must be 'temporal' (the only one the reference trains), got {self.context_type!r}")
+        _require_int(owner, "seed", self.seed, 0)
+        if self.cache_dir is not None and not isinstance(self.cache_dir, (str, Path)):
+            raise ValueError(f"{owner}: cache_dir must be a path or null, got {self.cache_dir!r}")
+
+    @classmethod
+    def from_training_config(cls, config: Mapping[str, Any], **overrides: Any) -> "SamplingConfig":
+        """Read the sampling keys of a reference training YAML mapping (other keys are ignored)."""
+        kwargs: dict[str, Any] = {key: config[key] for key in _SAMPLING_KEYS if key in config}
+        for section, prefix in (("distance", ""), ("action", "action")):
+            if section in config:
+                value = config[section]
+                if not isinstance(value, Mapping):
+                    raise ValueError(f"training config: {section} must be a mapping with min_dist_cat and max_dist_cat, got {value!r}")
+                unknown = set(value) - {"min_dist_cat", "max_dist_cat"}
+                if unknown:
+                    raise ValueError(f"training config: unknown key(s) {sorted(unknown)} in {section}; expected min_dist_cat, max_dist_cat")
+                if prefix:
+                    if "min_dist_cat" in value:
+                        kwargs["min_action_distance"] = value["min_dist_cat"]
+                    if "max_dist_cat" in value:
+                        kwargs["max_action_distance"] = value["max_dist_cat"]
+                else:
+                    kwargs.update(value)
+        if "seed" in config:
+            kwargs["seed"] = config["seed"]
+        kwargs.update(overrides)
+        return cls(**kwargs)
+
+
+@dataclass
+class DatasetConfig:
+    """One dataset of a training run: where it lives and how it is sampled.
+
+    `train` and `test` are split folders holding `traj_names.txt` (the reference layout
+    `<split_dir>/<dataset>/{train,test}/`); either may be None when the split is not used.
+    """
+
+    name: str
+    data_folder: str
+    train: str | None = None
+    test: str | None = None
+    end_slack: int = 0
+    goals_per_obs: int = 1
+    negative_mining: bool = True
+    waypoint_spacing: int = 1
+    metric_waypoint_spacing: float | None = None
+    weight: float = 1.0
+    extra: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        owner = f"dataset {self.name!r}"
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"dataset name must be a non-empty string, got {self.name!r}")
+        if not isinstance(self.data_folder, (str, Path)) or not str(self.data_folder):
+            raise ValueError(f"{owner}: data_folder must be a path, got {self.data_folder!r}")
+        for key in ("train", "test"):
+            value = getattr(self, key)
+            if value is not None and not isinstance(value, (str, Path)):
+                raise ValueError(f"{owner}: {key} must be a split folder path or null, got {value!r}")
+        _require_int(owner, "end_slack", self.end_slack, 0)
+        _require_int(owner, "goals_per_obs", self.goals_per_obs, 1)
+        _require_bool(owner, "negative_mining", self.negative_mining)
+        _require_int(owner, "waypoint_spacing", self.waypoint_spacing, 1)
+        if self.metric_waypoint_spacing is None:
+            self.metric_waypoint_spacing = metric_waypoint_spacing(self.name)
+        spacing = self.metric_waypoint_spacing
+        if isinstance(spacing, bool) or not isinstance(spacing, (int, float)) or not math.isfinite(spacing) or spacing <= 0:
+            raise ValueError(f"{owner}: metric_waypoint_spacing must be a positive number of metres, got {spacing!r}")
+        self.metric_waypoint_spacing = float(spacing)
+        weight = self.weight
+        if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not math.isfinite(weight) or weight <= 0:
+            raise ValueError(f"{owner}: weight must be a positive number, got {weight!r}")
+        self.weight = float(weight)
+        if self.extra:
+            raise ValueError(f"{owner}: unknown key(s) {sorted(self.extra)}; known keys: {', '.join(sorted(_DATASET_KEYS))}")
+
+    def split_folder(self, split: str) -> Path:
+        """The split folder for 'train' or 'test'."""
+        if split not in ("train", "test"):
+            raise ValueError(f"split must be 'train' or 'test', got {split!r}")
+        folder = getattr(self, split)
+        if folder is None:
+            raise ValueError(f"dataset {self.name!r} has no {split!r} split folder configured")
+        return Path(folder)
+
+    @classmethod
+    def from_mapping(cls, name: str, entry: Mapping[str, Any]) -> "DatasetConfig":
+        """Build from one `datasets:` entry of a reference training YAML."""
+        if not isinstance(entry, Mapping):
+            raise ValueError(f"dataset {name!r}: expected a mapping of keys, got {entry!r}")
+        known = {f.name for f in fields(cls)} - {"name", "extra"}
+        kwargs = {key: value for key, value in entry.items() if key in known}
+        extra = {key: value for key, value in entry.items() if key not in known}
+        if "data_folder" not in kwargs:
+            raise ValueError(f"dataset {name!r}: missing required key data_folder")
+        return cls(name=name, extra=extra, **kwargs)
+
+
+def datasets_from_training_config(config: Mapping[str, Any]) -> list[DatasetConfig]:
+    """All entries of the `datasets:` mapping of a reference training YAML, in file order."""
+    datasets = config.get("datasets")
+    if not isinstance(datasets, Mapping) or not datasets:
+        raise ValueError("training config: 'datasets' must be a non-empty mapping of dataset name -> keys")
+    return [DatasetConfig.from_mapping(str(name), entry) for name, entry in datasets.items()]

@@ -1,0 +1,240 @@
+"""The GNM trajectory dataset: samples of (context frames, goal image, labels) (DESIGN.md section 5).
+
+`GNMDataset(dataset_config, sampling_config, split)` serves one split of one dataset. Sample `i`:
+
+* observation row `i // goals_per_obs` of the sample index gives trajectory `traj` and frame `t`;
+* context = frames t - c*ws, ..., t (step ws), oldest first -> `obs_image` (3 * (c + 1), H, W);
+* a goal is drawn from `np.random.default_rng((seed, epoch, i))`, so it is a pure function of the
+  sample number and the epoch (identical in every DataLoader worker and on every rank): uniformly one
+  of the feasible categories `min_dist_cat ..= max_cat(t)` (goal frame t + d*ws of the same
+  trajectory) or, when `negative_mining` is on, one more choice, "negative": a frame drawn uniformly
+  from the *other* trajectories of the split, with distance label `max_dist_cat` and action mask 0;
+* labels as in `strnet.data.labels`.
+
+Reference defects fixed (the reference samples `offset ~ U{0..max}` with 0 meaning negative):
+`min_dist_cat` is enforced; goals cannot overrun the trajectory when ws > 1; `goals_per_obs` repeats
+each observation with independent goals; `negative_mining: false` turns negatives off; negatives never
+come from the current trajectory (the reference may draw one from it and still label it
+"far"); a negative's `goal_pos` is zeros (the reference mixes the other trajectory's frame number
+into the current trajectory's poses); and goal draws no longer depend on NumPy's global state, which
+DataLoader workers inherit identically.
+
+The sample dict: `obs_image`, `goal_image` float32 images (ImageNet-normalised unless
+`normalize_images` is off); `actions` (L, 2) or (L, 4) float32; `distance` () int64; `action_mask`
+() float32; `goal_pos` (2,) float32; `dataset_index` () int64; provenance: `trajectory` (str),
+`current_index` () int64, `goal_trajectory` (str), `goal_index` () int64 (frame in
+`goal_trajectory`), `goal_is_negative` () bool, `sample_index` () int64.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from torch.utils.data import ConcatDataset, Dataset, Sampler
+
+from strnet.data.config import DatasetConfig, SamplingConfig
+from strnet.data.frames import DiskFrames, MemmapFrames
+from strnet.data.image import frames_to_tensor
+from strnet.data.index import SampleIndex, load_or_build_index
+from strnet.data.labels import action_labels, action_mask_label, distance_label, goal_position_label
+from strnet.data.splits import read_split
+
+log = logging.getLogger(__name__)
+
+
+class GNMDataset(Dataset):
+    """One split of one GNM dataset; see the module docstring for the sampling rule."""
+
+    def __init__(
+        self,
+        dataset: DatasetConfig,
+        sampling: SamplingConfig,
+        split: str = "train",
+        dataset_index: int = 0,
+        progress: bool = False,
+    ) -> None:
+        self.dataset = dataset
+        self.sampling = sampling
+        self.split = split
+        self.dataset_index = int(dataset_index)
+        self.epoch = 0
+        split_folder = dataset.split_folder(split)
+        self.data_folder = Path(dataset.data_folder)
+        if not self.data_folder.is_dir():
+            raise FileNotFoundError(f"dataset {dataset.name!r}: data_folder {self.data_folder} is not a directory")
+        names = read_split(split_folder)
+        cache_dir = Path(sampling.cache_dir) / dataset.name / split if sampling.cache_dir is not None else split_folder
+        self.index: SampleIndex
+        self.index, self.index_cache = load_or_build_index(
+            self.data_folder,
+            names,
+            dict(
+                context_size=sampling.context_size,
+                waypoint_spacing=dataset.waypoint_spacing,
+                len_traj_pred=sampling.len_traj_pred,
+                end_slack=dataset.end_slack,
+                min_dist_cat=sampling.min_dist_cat,
+                max_dist_cat=sampling.max_dist_cat,
+            ),
+            cache_dir,
+            progress=progress,
+            log=log.info,
+        )
+        if len(self.index) == 0:
+            ws = dataset.waypoint_spacing
+            need = sampling.context_size * ws + sampling.len_traj_pred * ws + dataset.end_slack + 1
+            raise ValueError(
+                f"dataset {dataset.name!r} split {split!r} ({split_folder}): no samples; every trajectory is shorter "
+                f"than the {need} frames needed for context_size={sampling.context_size}, len_traj_pred="
+                f"{sampling.len_traj_pred}, waypoint_spacing={ws}, end_slack={dataset.end_slack} and a goal at "
+                f"min_dist_cat={sampling.min_dist_cat}"
+            )
+        if dataset.negative_mining and len(self.index.table) < 2:
+            raise ValueError(
+                f"dataset {dataset.name!r} split {split!r}: negative_mining needs at least 2 trajectories to draw "
+                f"negatives from, found {len(self.index.table)}; set negative_mining: false for this dataset"
+            )
+        table = self.index.table
+        if sampling.cache_frames:
+            self.frames: Any = MemmapFrames.open_or_build(
+                self.data_folder, table, sampling.image_size, cache_dir, progress=progress, log=log.info
+            )
+        else:
+            self.frames = DiskFrames(self.data_folder, table, sampling.image_size)
+        self.scale = dataset.metric_waypoint_spacing * dataset.waypoint_spacing if sampling.normalize else 1.0
+
+    def __len__(self) -> int:
+        return len(self.index) * self.dataset.goals_per_obs
+
+    def set_epoch(self, epoch: int) -> None:
+        """Change the goal draws (call before each epoch; takes effect in workers created afterwards)."""
+        self.epoch = int(epoch)
+
+    def draw_goal(self, i: int) -> tuple[int, int, bool]:
+        """The goal of sample i: (goal trajectory id, goal frame, is_negative); deterministic in (seed, epoch, i)."""
+        traj, t, max_cat = (int(v) for v in self.index.rows[i // self.dataset.goals_per_obs])
+        rng = np.random.default_rng((self.sampling.seed, self.epoch, i))
+        num_positive = max_cat - self.sampling.min_dist_cat + 1
+        choice = int(rng.integers(num_positive + int(self.dataset.negative_mining)))
+        if choice < num_positive:
+            return traj, t + (self.sampling.min_dist_cat + choice) * self.dataset.waypoint_spacing, False
+        table = self.index.table
+        start, stop = int(table.offsets[traj]), int(table.offsets[traj + 1])
+        other = int(rng.integers(table.num_frames - (stop - start)))
+        if other >= start:
+            other += stop - start  # skip the current trajectory's frames
+        goal_traj, goal_frame = table.locate(other)
+        return goal_traj, goal_frame, True
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        if not 0 <= i < len(self):
+            raise IndexError(f"sample {i} out of range for a dataset of {len(self)} samples")
+        sampling, ws = self.sampling, self.dataset.waypoint_spacing
+        traj, t, _ = (int(v) for v in self.index.rows[i // self.dataset.goals_per_obs])
+        goal_traj, goal_frame, negative = self.draw_goal(i)
+        poses = self.index.table.poses(traj)
+        context = [t - k * ws for k in range(sampling.context_size, -1, -1)]
+        obs = self.frames.get(traj, context)
+        goal = self.frames.get(goal_traj, [goal_frame])
+        actions = action_labels(
+            poses.position, poses.yaw, t, ws, sampling.len_traj_pred, self.scale, sampling.learn_angle
+        )
+        if negative:
+            goal_pos = np.zeros(2)
+            distance = distance_label(t, None, ws, sampling.max_dist_cat)
+        else:
+            goal_pos = goal_position_label(poses.position, poses.yaw, t, goal_frame, self.scale)
+            distance = distance_label(t, goal_frame, ws, sampling.max_dist_cat)
+        mask = action_mask_label(distance, negative, sampling.min_action_distance, sampling.max_action_distance)
+        names = self.index.table.names
+        return {
+            "obs_image": frames_to_tensor(obs, sampling.normalize_images),
+            "goal_image": frames_to_tensor(goal, sampling.normalize_images),
+            "actions": torch.as_tensor(actions, dtype=torch.float32),
+            "distance": torch.tensor(distance, dtype=torch.int64),
+            "action_mask": torch.tensor(float(mask), dtype=torch.float32),
+            "goal_pos": torch.as_tensor(goal_pos, dtype=torch.float32),
+            "dataset_index": torch.tensor(self.dataset_index, dtype=torch.int64),
+            "trajectory": names[traj],
+            "current_index": torch.tensor(t, dtype=torch.int64),
+            "goal_trajectory": names[goal_traj],
+            "goal_index": torch.tensor(goal_frame, dtype=torch.int64),
+            "goal_is_negative": torch.tensor(negative),
+            "sample_index": torch.tensor(i, dtype=torch.int64),
+        }
+
+
+class DatasetMixture(ConcatDataset):
+    """Several GNMDatasets concatenated; `sampler()` draws them by their configured weights."""
+
+    datasets: list[GNMDataset]
+
+    def __init__(self, datasets: Sequence[GNMDataset]) -> None:
+        if not datasets:
+            raise ValueError("DatasetMixture needs at least one dataset")
+        super().__init__(list(datasets))
+
+    def set_epoch(self, epoch: int) -> None:
+        for dataset in self.datasets:
+            dataset.set_epoch(epoch)
+
+    def sampler(self, num_samples: int | None = None, generator: torch.Generator | None = None) -> "WeightedDatasetSampler":
+        """A sampler where a sample of dataset d is drawn with probability proportional to weight_d."""
+        return WeightedDatasetSampler(
+            [len(d) for d in self.datasets], [d.dataset.weight for d in self.datasets], num_samples, generator
+        )
+
+
+class WeightedDatasetSampler(Sampler[int]):
+    """Draws concatenated-dataset indices with replacement; dataset d gets a share of
+    weight_d * len_d / sum(weight * len) of the draws, uniform within it.
+
+    Two-stage (dataset, then sample) so it scales past torch.multinomial's 2**24 category limit.
+    """
+
+    def __init__(
+        self,
+        lengths: Sequence[int],
+        weights: Sequence[float],
+        num_samples: int | None = None,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        if len(lengths) != len(weights) or not lengths:
+            raise ValueError(f"lengths and weights must be non-empty and equally long, got {len(lengths)} and {len(weights)}")
+        self.lengths = torch.as_tensor(list(lengths), dtype=torch.int64)
+        mass = self.lengths.double() * torch.as_tensor(list(weights), dtype=torch.float64)
+        if (mass < 0).any() or mass.sum() <= 0:
+            raise ValueError(f"weights must be positive with a non-empty dataset, got weights {list(weights)}, lengths {list(lengths)}")
+        self.probabilities = mass / mass.sum()
+        self.offsets = torch.cat([torch.zeros(1, dtype=torch.int64), self.lengths.cumsum(0)[:-1]])
+        self.num_samples = int(num_samples) if num_samples is not None else int(self.lengths.sum())
+        self.generator = generator
+
+    def __len__(self) -> int:
+        return self.num_samples
+
+    def __iter__(self):
+        which = torch.multinomial(self.probabilities, self.num_samples, replacement=True, generator=self.generator)
+        within = (torch.rand(self.num_samples, generator=self.generator, dtype=torch.float64) * self.lengths[which]).long()
+        yield from (self.offsets[which] + within).tolist()
+
+
+def build_datasets(
+    datasets: Sequence[DatasetConfig],
+    sampling: SamplingConfig,
+    split: str = "train",
+    progress: bool = False,
+) -> DatasetMixture:
+    """The `split` of every configured dataset that has one, concatenated (dataset_index = position in `datasets`)."""
+    parts = [
+        GNMDataset(config, sampling, split, dataset_index=i, progress=progress)
+        for i, config in enumerate(datasets)
+        if getattr(config, split) is not None
+    ]
+    if not parts:
+        raise ValueError(f"no dataset has a {split!r} split folder configured")
+    return DatasetMixture(parts)
