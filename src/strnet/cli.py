@@ -14,6 +14,7 @@ import sys
 # Modules that define `register(subparsers)`; each adds one or more sub-commands.
 COMMAND_MODULES = [
     "strnet.models.commands",
+    "strnet.data.commands",
 ]
 
 
