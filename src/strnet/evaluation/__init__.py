@@ -1,0 +1,6 @@
+"""Evaluation: closed-loop benchmark runner, tasks, measures and report (DESIGN.md section 7).
+
+Modules: `metrics` (pure metric functions and measures), `tasks` (task specs and seeded episodes),
+`agents` (agent interface, expert and random agents), `policy_agent` (a strnet policy through the
+section-6 deployment loop), `runner` (episode loop), `report` (tables and plots), `commands` (`strnet bench`).
+"""

@@ -1,0 +1,62 @@
+"""`strnet bench`: closed-loop benchmark of a policy checkpoint, the expert or a random agent."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("bench", help="closed-loop MiniWorld benchmark (SR, collisions, path length, SPL)",
+                              formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--policy", required=True, help="checkpoint file/folder, or 'expert' / 'random'")
+    p.add_argument("--arch", default=None, help="architecture of a reference checkpoint (strnet, nomad, vint)")
+    p.add_argument("--task", nargs="+", default=["basic"], help="tasks: basic adaptation long_range noisy_subgoal, or 'all'")
+    p.add_argument("--env", nargs="+", default=["indoor", "outdoor"], choices=["indoor", "outdoor"])
+    p.add_argument("--episodes", type=int, default=50, help="episodes per task and environment")
+    p.add_argument("--out", required=True, type=Path, help="output folder (episodes.jsonl, summary.md/json, plots)")
+    p.add_argument("--image-size", nargs=2, type=int, default=[96, 96], metavar=("W", "H"))
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--num-samples", type=int, default=8, help="action samples per step (policy agents)")
+    p.add_argument("--plots", type=int, default=6, help="episodes plotted per task and environment (0: none)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=run)
+
+
+def build_agent(spec: str, arch: str | None, device: str, num_samples: int):
+    from strnet.evaluation.agents import AGENTS
+
+    if spec in AGENTS:
+        return AGENTS.build(spec), spec
+    from strnet.evaluation.policy_agent import NavigationConfig, PolicyAgent, load_policy
+
+    policy = load_policy(spec, arch, device)
+    return PolicyAgent(policy, NavigationConfig(num_samples=num_samples), device=device), Path(spec).name
+
+
+def run(args) -> int:
+    from strnet.evaluation.report import plot_trajectories, summary_markdown, write_summary
+    from strnet.evaluation.runner import run_tasks
+    from strnet.evaluation.tasks import TASKS, build_task
+    from strnet.sim.env import NavSim, SimConfig
+
+    if args.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    names = TASKS.names() if args.task == ["all"] else args.task
+    tasks = [build_task(name, env, episodes=args.episodes) for name in names for env in args.env]
+    agent, label = build_agent(args.policy, args.arch, args.device, args.num_samples)
+    sim = NavSim(SimConfig(image_size=tuple(args.image_size)), render=True)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "episodes.jsonl", "w") as f:
+        records = run_tasks(sim, agent, tasks, on_record=lambda r: (f.write(json.dumps(r) + "\n"), f.flush()),
+                            progress=not args.no_progress)
+    rows = write_summary(out, records, title=f"strnet bench: {label}")
+    if args.plots > 0:
+        for task in tasks:
+            chosen = [r for r in records if r["task"] == task.name and r["env"] == task.env]
+            plot_trajectories(out / f"trajectories_{task.name}_{task.env}.png", chosen, max_panels=args.plots)
+    print(summary_markdown(rows, title=f"strnet bench: {label}"))
+    print(f"wrote {out / 'episodes.jsonl'}, {out / 'summary.md'}, {out / 'summary.json'} and plots")
+    return 0

@@ -1,0 +1,119 @@
+"""Benchmark report: per task/environment summary in the paper's layout, and trajectory plots.
+
+The table reports, per task and environment, success rate (SR, %), collisions per episode, path
+length (m, mean +- std over successful episodes) and SPL, as the paper's closed-loop tables do;
+`comparison_markdown` puts several policies side by side (one row per policy).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any, Sequence
+
+from strnet.evaluation.metrics import summarize
+
+
+def summary_table(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One summary row per (task, env), in first-seen order, plus speed figures."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in records:
+        groups.setdefault((r["task"], r["env"]), []).append(r)
+    rows = []
+    for (task, env), group in groups.items():
+        row = {"task": task, "env": env, **summarize(group)}
+        steps = sum(r["steps"] for r in group)
+        agent_s = sum(r["agent_time_s"] for r in group)
+        sim_s = sum(r["sim_time_s"] for r in group)
+        row["steps"] = steps
+        row["control_steps_per_s"] = steps / max(agent_s + sim_s, 1e-9)
+        row["sim_steps_per_s"] = steps / max(sim_s, 1e-9)
+        rows.append(row)
+    return rows
+
+
+def _fmt(value: float, spec: str) -> str:
+    return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else format(value, spec)
+
+
+def summary_markdown(rows: Sequence[dict[str, Any]], title: str = "") -> str:
+    lines = [f"### {title}", ""] if title else []
+    lines += [
+        "| Task | Env | Episodes | SR (%) | Collisions | Path length (m) | SPL | Control steps/s |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        pl = "-" if math.isnan(r["path_length_mean"]) else f"{r['path_length_mean']:.2f} ± {r['path_length_std']:.2f}"
+        lines.append(
+            f"| {r['task']} | {r['env']} | {r['episodes']} | {100 * r['success_rate']:.0f} | {_fmt(r['collisions'], '.2f')} | "
+            f"{pl} | {_fmt(r['spl'], '.2f')} | {_fmt(r['control_steps_per_s'], '.0f')} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def comparison_markdown(tables: dict[str, Sequence[dict[str, Any]]]) -> str:
+    """Policies as rows, (task, env) as column groups of SR / SPL / collisions."""
+    columns: list[tuple[str, str]] = []
+    for rows in tables.values():
+        for r in rows:
+            if (r["task"], r["env"]) not in columns:
+                columns.append((r["task"], r["env"]))
+    head = "| Policy | " + " | ".join(f"{t} {e} SR (%) / SPL / Coll." for t, e in columns) + " |"
+    sep = "|---|" + "---:|" * len(columns)
+    lines = [head, sep]
+    for name, rows in tables.items():
+        by_key = {(r["task"], r["env"]): r for r in rows}
+        cells = []
+        for key in columns:
+            r = by_key.get(key)
+            cells.append("-" if r is None else f"{100 * r['success_rate']:.0f} / {r['spl']:.2f} / {r['collisions']:.2f}")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_summary(out_dir: Path, records: Sequence[dict[str, Any]], title: str = "") -> list[dict[str, Any]]:
+    """Write summary.json and summary.md into `out_dir`; returns the rows."""
+    rows = summary_table(records)
+    out_dir = Path(out_dir)
+    (out_dir / "summary.json").write_text(json.dumps({"title": title, "rows": rows}, indent=2))
+    (out_dir / "summary.md").write_text(summary_markdown(rows, title))
+    return rows
+
+
+def plot_trajectories(path: Path, records: Sequence[dict[str, Any]], max_panels: int = 6) -> Path:
+    """Top-down plots of the first `max_panels` episodes: scene, expert route (dashed), robot path,
+    start (circle) and goal (star); green when the episode succeeded, red otherwise."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from strnet.sim.scenes import build_scene
+    from strnet.sim.topdown import draw_layout
+
+    chosen = list(records)[:max_panels]
+    if not chosen:
+        raise ValueError("no episodes to plot")
+    cols = min(3, len(chosen))
+    rows = int(math.ceil(len(chosen) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(5.5 * cols, 3.6 * rows), squeeze=False)
+    for ax in axes.ravel()[len(chosen):]:
+        ax.axis("off")
+    for ax, r in zip(axes.ravel(), chosen):
+        layout = build_scene(r["family"], r["seed"])
+        draw_layout(ax, layout)
+        route = list(zip(*r["route"]))
+        traj = list(zip(*[p[:2] for p in r["trajectory"]]))
+        ax.plot(route[0], route[1], "--", color="#3060c0", linewidth=1.0, zorder=2)
+        ax.plot(traj[0], traj[1], color="#20a020" if r["success"] else "#d02020", linewidth=1.6, zorder=3)
+        ax.plot(*r["start"][:2], "o", color="black", zorder=4)
+        ax.plot(*r["goal"][:2], "*", color="gold", markersize=12, markeredgecolor="black", zorder=4)
+        outcome = "success" if r["success"] else r["failure"]
+        ax.set_title(f"{r['task']}/{r['env']} #{r['episode']}: {outcome}, {r['collisions']} coll.", fontsize=9)
+        ax.tick_params(labelsize=7)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path

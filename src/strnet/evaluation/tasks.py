@@ -1,0 +1,132 @@
+"""Benchmark tasks (DESIGN.md section 7): basic, adaptation, long_range and noisy_subgoal, each indoor
+and outdoor, and the seeded episodes they expand to.
+
+- ``basic``: short routes (3-10 m) in the training scene families.
+- ``adaptation``: the basic routes' scene geometry (same seeds) with the `*_adapt` families' unseen
+  textures, lighting and obstacle layouts.
+- ``long_range``: 18-40 m routes followed through a topological map.
+- ``noisy_subgoal``: the long-range routes with the selected subgoal index perturbed: at each step,
+  with probability 0.2, by a non-zero offset drawn uniformly from [-2, 2] (clamped to the map).
+Evaluation scene seeds come from `strnet.sim.seeds.eval_scene_seed` (disjoint from data generation).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from strnet.registry import Registry
+from strnet.sim.seeds import ENV_SLOTS, MAX_ATTEMPTS, eval_scene_seed
+
+TASKS: Registry = Registry("task")
+ENVIRONMENTS = tuple(ENV_SLOTS)
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """One task in one environment; `episodes` seeded repetitions (50 by default)."""
+
+    name: str
+    env: str
+    family: str
+    route_block: int
+    min_length: float
+    max_length: float
+    episodes: int = 50
+    success_radius: float = 0.5
+    time_factor: float = 3.0
+    min_time_s: float = 30.0
+    node_spacing: float = 1.0
+    subgoal_noise_prob: float = 0.0
+    subgoal_noise_max: int = 0
+
+    def __post_init__(self) -> None:
+        if self.env not in ENVIRONMENTS:
+            raise ValueError(f"task {self.name}: unknown environment {self.env!r}; known: {', '.join(ENVIRONMENTS)}")
+        if not 0 < self.min_length < self.max_length:
+            raise ValueError(f"task {self.name}: route lengths must satisfy 0 < min < max, got {self.min_length}, {self.max_length}")
+        if self.episodes < 1:
+            raise ValueError(f"task {self.name}: episodes must be >= 1, got {self.episodes}")
+        if self.success_radius <= 0 or self.time_factor <= 1 or self.node_spacing <= 0:
+            raise ValueError(f"task {self.name}: success_radius, node_spacing must be > 0 and time_factor > 1")
+        if not 0 <= self.subgoal_noise_prob <= 1 or self.subgoal_noise_max < 0:
+            raise ValueError(f"task {self.name}: subgoal noise needs prob in [0, 1] and max >= 0")
+        if self.subgoal_noise_prob > 0 and self.subgoal_noise_max == 0:
+            raise ValueError(f"task {self.name}: subgoal_noise_prob > 0 needs subgoal_noise_max >= 1")
+
+    @property
+    def label(self) -> str:
+        return f"{self.name}/{self.env}"
+
+
+@TASKS.register("basic")
+def basic(env: str, **overrides) -> TaskSpec:
+    return replace(TaskSpec("basic", env, env, 0, 3.0, 10.0), **overrides)
+
+
+@TASKS.register("adaptation")
+def adaptation(env: str, **overrides) -> TaskSpec:
+    return replace(TaskSpec("adaptation", env, f"{env}_adapt", 0, 3.0, 10.0), **overrides)
+
+
+@TASKS.register("long_range")
+def long_range(env: str, **overrides) -> TaskSpec:
+    return replace(TaskSpec("long_range", env, env, 1, 18.0, 40.0), **overrides)
+
+
+@TASKS.register("noisy_subgoal")
+def noisy_subgoal(env: str, **overrides) -> TaskSpec:
+    return replace(TaskSpec("noisy_subgoal", env, env, 1, 18.0, 40.0, subgoal_noise_prob=0.2, subgoal_noise_max=2), **overrides)
+
+
+def build_task(name: str, env: str, **overrides) -> TaskSpec:
+    return TASKS.build(name, env, **overrides)
+
+
+@dataclass
+class Episode:
+    """A seeded episode: scene, start/goal poses, expert route, topological-map nodes and limits."""
+
+    task: TaskSpec
+    index: int
+    seed: int
+    layout: object
+    start: np.ndarray
+    goal: np.ndarray
+    route: np.ndarray
+    shortest_path: float
+    nodes: np.ndarray
+    max_steps: int
+    grid: object = None  # strnet.sim.planner.OccupancyGrid of the scene (privileged information)
+    field: object = None  # cost-to-go towards the goal (privileged information)
+
+    @property
+    def success_radius(self) -> float:
+        return self.task.success_radius
+
+
+def make_episode(task: TaskSpec, index: int, sim_config) -> Episode:
+    """Build episode `index` of `task` for a `strnet.sim.env.SimConfig` (robot size, planner grid)."""
+    from strnet.sim.collision import CollisionWorld
+    from strnet.sim.planner import OccupancyGrid
+    from strnet.sim.routes import sample_route, topomap_nodes
+    from strnet.sim.scenes import build_scene
+
+    for attempt in range(MAX_ATTEMPTS):
+        seed = eval_scene_seed(task.route_block, task.env, index, attempt)
+        layout = build_scene(task.family, seed)
+        grid = OccupancyGrid(layout, CollisionWorld.from_layout(layout), sim_config.robot.radius, sim_config.planner)
+        route = sample_route(grid, np.random.default_rng([seed, 7]), task.min_length, task.max_length)
+        if route is None:
+            continue
+        robot = sim_config.robot
+        seconds = max(task.min_time_s, task.time_factor * route.length / robot.max_v)
+        return Episode(
+            task=task, index=index, seed=seed, layout=layout, start=route.start, goal=route.goal,
+            route=route.path, shortest_path=route.length,
+            nodes=topomap_nodes(route.path, task.node_spacing, goal_yaw=float(route.goal[2])),
+            max_steps=int(math.ceil(seconds * robot.frame_rate)), grid=grid, field=route.field,
+        )
+    raise RuntimeError(f"{task.label} episode {index}: no route of {task.min_length}-{task.max_length} m in {MAX_ATTEMPTS} scenes")

@@ -1,0 +1,76 @@
+"""`strnet sim generate` (GNM datasets from the expert) and `strnet sim topomap` (evaluation maps)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    sim = subparsers.add_parser("sim", help="MiniWorld simulator: generate data, write topological maps")
+    sub = sim.add_subparsers(dest="sim_command", metavar="SIM_COMMAND")
+    sub.required = True
+
+    g = sub.add_parser("generate", help="write a GNM-format dataset from noisy expert runs",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    g.add_argument("--out", required=True, type=Path)
+    g.add_argument("--scenes", required=True, type=int, help="number of scenes (seeds seed-start ...)")
+    g.add_argument("--name", default="strnet_sim", help="dataset name (folder and data_config key)")
+    g.add_argument("--families", nargs="+", default=["indoor", "outdoor"], help="scene families, used in turn")
+    g.add_argument("--seed-start", type=int, default=0, help="first scene seed; data seeds are [0, 1000000)")
+    g.add_argument("--trajs-per-scene", type=int, default=2)
+    g.add_argument("--min-length", type=float, default=4.0)
+    g.add_argument("--max-length", type=float, default=20.0)
+    g.add_argument("--image-size", nargs=2, type=int, default=[96, 96], metavar=("W", "H"))
+    g.add_argument("--test-fraction", type=float, default=0.1)
+    g.add_argument("--v-noise", type=float, default=0.05, help="std of added forward speed noise (m/s)")
+    g.add_argument("--w-noise", type=float, default=0.15, help="std of added turn rate noise (rad/s)")
+    g.add_argument("--excursion-prob", type=float, default=0.02, help="per-step chance of a deliberate excursion")
+    g.add_argument("--workers", type=int, default=1, help="processes (one MiniWorld renderer each)")
+    g.add_argument("--no-progress", action="store_true")
+    g.set_defaults(func=run_generate)
+
+    t = sub.add_parser("topomap", help="write the topological maps of evaluation episodes",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    t.add_argument("--out", required=True, type=Path)
+    t.add_argument("--task", default="long_range")
+    t.add_argument("--env", default="indoor", choices=["indoor", "outdoor"])
+    t.add_argument("--episodes", type=int, default=5)
+    t.add_argument("--image-size", nargs=2, type=int, default=[96, 96], metavar=("W", "H"))
+    t.set_defaults(func=run_topomap)
+
+
+def run_generate(args) -> int:
+    from strnet.sim.datagen import GenerateConfig, generate_dataset
+    from strnet.sim.expert import NoiseConfig
+
+    config = GenerateConfig(
+        out=str(args.out), scenes=args.scenes, name=args.name, families=tuple(args.families), seed_start=args.seed_start,
+        trajs_per_scene=args.trajs_per_scene, min_length=args.min_length, max_length=args.max_length,
+        image_size=tuple(args.image_size), test_fraction=args.test_fraction,
+        noise=NoiseConfig(v_std=args.v_noise, w_std=args.w_noise, excursion_prob=args.excursion_prob), workers=args.workers,
+    )
+    summary = generate_dataset(config, progress=not args.no_progress)
+    print(f"wrote {summary['trajectories']} trajectories ({summary['frames']} frames; train {summary['train']}, "
+          f"test {summary['test']}) to {args.out / args.name}; metric_waypoint_spacing "
+          f"{summary['metric_waypoint_spacing']:.4f} m; outcomes {summary['outcomes']}")
+    return 0
+
+
+def run_topomap(args) -> int:
+    from strnet.evaluation.tasks import build_task, make_episode
+    from strnet.sim.env import NavSim, SimConfig
+    from strnet.sim.topomap import write_topomap
+
+    task = build_task(args.task, args.env)
+    sim = NavSim(SimConfig(image_size=tuple(args.image_size)), render=True)
+    for i in range(args.episodes):
+        episode = make_episode(task, i, sim.config)
+        sim.load(episode.layout, grid=episode.grid)
+        images = [sim.observe(p) for p in episode.nodes]
+        meta = {"task": task.name, "env": task.env, "episode": i, "family": task.family, "seed": episode.seed,
+                "start": [float(v) for v in episode.start], "goal": [float(v) for v in episode.goal],
+                "route_length": float(episode.shortest_path)}
+        folder = write_topomap(args.out / f"{task.name}_{task.env}_{i:03d}", images, episode.nodes, meta)
+        print(f"{folder}: {len(images)} nodes, route {episode.shortest_path:.1f} m")
+    return 0

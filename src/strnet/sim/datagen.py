@@ -1,0 +1,190 @@
+"""GNM-format training data from noisy expert runs (DESIGN.md section 5).
+
+For each scene seed (in `strnet.sim.seeds.DATA_SEEDS`, never an evaluation scene) the expert drives
+`trajs_per_scene` routes with command noise and occasional excursions followed by replanned
+recoveries, recording one frame per control step. Output layout:
+
+    OUT/<name>/<traj>/0.jpg ... N-1.jpg, traj_data.pkl   {"position": (N, 2) m, "yaw": (N,) rad}
+    OUT/splits/<name>/{train,test}/traj_names.txt
+    OUT/data_config.yaml      <name>: {metric_waypoint_spacing: mean distance between consecutive frames}
+    OUT/<name>/sim_dataset.yaml   how the data was made (families, seeds, robot, image size, counts)
+
+A trajectory ends at the goal, at its first collision (frames before it are kept) or when stuck.
+"""
+
+from __future__ import annotations
+
+import pickle
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from strnet.sim.expert import NoiseConfig
+from strnet.sim.seeds import check_data_seed
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    """What to generate; validated before any rendering."""
+
+    out: str
+    scenes: int
+    name: str = "strnet_sim"
+    families: tuple[str, ...] = ("indoor", "outdoor")
+    seed_start: int = 0
+    trajs_per_scene: int = 2
+    min_length: float = 4.0
+    max_length: float = 20.0
+    image_size: tuple[int, int] = (96, 96)
+    test_fraction: float = 0.1
+    noise: NoiseConfig = field(default_factory=lambda: NoiseConfig(v_std=0.05, w_std=0.15, excursion_prob=0.02))
+    min_frames: int = 12
+    workers: int = 1
+
+    def __post_init__(self) -> None:
+        from strnet.sim.scenes import SCENE_FAMILIES
+
+        if self.scenes < 1 or self.trajs_per_scene < 1:
+            raise ValueError(f"generate needs scenes >= 1 and trajs_per_scene >= 1, got {self.scenes}, {self.trajs_per_scene}")
+        for family in self.families:
+            SCENE_FAMILIES.get(family)
+        check_data_seed(self.seed_start)
+        check_data_seed(self.seed_start + self.scenes - 1)
+        if not 0 <= self.test_fraction < 1:
+            raise ValueError(f"test_fraction must be in [0, 1), got {self.test_fraction}")
+        if not 0 < self.min_length < self.max_length:
+            raise ValueError(f"route lengths must satisfy 0 < min < max, got {self.min_length}, {self.max_length}")
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
+        if not self.name or "/" in self.name:
+            raise ValueError(f"dataset name must be a plain folder name, got {self.name!r}")
+
+
+def _run_scenes(config: GenerateConfig, scene_indices: list[int]) -> list[dict]:
+    """Generate the trajectories of some scenes in this process; returns one summary per trajectory."""
+    from PIL import Image
+
+    from strnet.sim.env import NavSim, SimConfig
+    from strnet.sim.expert import ExpertDriver
+    from strnet.sim.routes import sample_route
+    from strnet.sim.scenes import build_scene
+
+    sim = NavSim(SimConfig(image_size=tuple(config.image_size)), render=True)
+    robot = sim.config.robot
+    root = Path(config.out) / config.name
+    results = []
+    for i in scene_indices:
+        seed = check_data_seed(config.seed_start + i)
+        family = config.families[i % len(config.families)]
+        layout = build_scene(family, seed)
+        sim.load(layout)
+        rng = np.random.default_rng([seed, 3])
+        for k in range(config.trajs_per_scene):
+            route = sample_route(sim.grid, rng, config.min_length, config.max_length, yaw_jitter=1.0)
+            if route is None:
+                continue
+            frames = [sim.reset(route.start)]
+            poses = [sim.pose.copy()]
+            driver = ExpertDriver(route.field, robot, config.noise, rng=rng)
+            max_steps = int(4 * route.length / robot.max_v * robot.frame_rate) + 40
+            outcome = "timeout"
+            for _ in range(max_steps):
+                v, w = driver.command(sim.pose)
+                frame, step = sim.step(v, w)
+                if step.in_contact:
+                    outcome = "collision"
+                    break
+                frames.append(frame)
+                poses.append(step.pose.copy())
+                if np.linalg.norm(step.pose[:2] - route.goal[:2]) < 0.3:
+                    outcome = "goal"
+                    break
+                if step.stuck:
+                    outcome = "stuck"
+                    break
+            if len(frames) < config.min_frames:
+                continue
+            traj = f"{family}_{seed:06d}_{k}"
+            folder = root / traj
+            folder.mkdir(parents=True, exist_ok=True)
+            for j, frame in enumerate(frames):
+                Image.fromarray(frame).save(folder / f"{j}.jpg", quality=95)
+            poses = np.stack(poses)
+            with open(folder / "traj_data.pkl", "wb") as f:
+                pickle.dump({"position": poses[:, :2].astype(np.float64), "yaw": poses[:, 2].astype(np.float64)}, f)
+            steps = np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1)
+            results.append({"traj": traj, "frames": len(frames), "distance_sum": float(steps.sum()),
+                            "intervals": len(steps), "outcome": outcome, "excursions": driver.excursions})
+    return results
+
+
+def _worker(payload: tuple[GenerateConfig, list[int]]) -> list[dict]:
+    config, indices = payload
+    return _run_scenes(config, indices)
+
+
+def generate_dataset(config: GenerateConfig, progress: bool = True) -> dict:
+    """Write the dataset; returns its summary (trajectories, frames, metric_waypoint_spacing, outcomes)."""
+    import yaml
+    from tqdm import tqdm
+
+    out = Path(config.out)
+    (out / config.name).mkdir(parents=True, exist_ok=True)
+    indices = list(range(config.scenes))
+    results: list[dict] = []
+    if config.workers == 1:
+        for i in tqdm(indices, disable=not progress, unit="scene", desc="generate"):
+            results.extend(_run_scenes(config, [i]))
+    else:
+        import multiprocessing as mp
+
+        # One MiniWorld environment per process: spawn fresh workers rather than forking a GL context.
+        ctx = mp.get_context("spawn")
+        chunks = [(config, [i]) for i in indices]
+        with ctx.Pool(config.workers) as pool:
+            for part in tqdm(pool.imap(_worker, chunks), total=len(chunks), disable=not progress, unit="scene", desc="generate"):
+                results.extend(part)
+    if not results:
+        raise RuntimeError(f"generate produced no trajectories in {config.scenes} scenes; lower --min-length")
+    results.sort(key=lambda r: r["traj"])
+    spacing = sum(r["distance_sum"] for r in results) / max(sum(r["intervals"] for r in results), 1)
+
+    names = [r["traj"] for r in results]
+    order = np.random.default_rng([config.seed_start, 5]).permutation(len(names))
+    n_test = int(round(config.test_fraction * len(names)))
+    if config.test_fraction > 0 and len(names) >= 2:
+        n_test = max(n_test, 1)
+    test = sorted(names[i] for i in order[:n_test])
+    train = sorted(names[i] for i in order[n_test:])
+    for split, items in (("train", train), ("test", test)):
+        folder = out / "splits" / config.name / split
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "traj_names.txt").write_text("".join(f"{t}\n" for t in items))
+
+    config_path = out / "data_config.yaml"
+    data_config = yaml.safe_load(config_path.read_text()) if config_path.exists() else {}
+    data_config = data_config or {}
+    data_config[config.name] = {"metric_waypoint_spacing": float(round(spacing, 6))}
+    config_path.write_text(yaml.safe_dump(data_config, sort_keys=True))
+
+    from strnet.sim.env import SimConfig
+
+    outcomes = {k: sum(1 for r in results if r["outcome"] == k) for k in ("goal", "collision", "stuck", "timeout")}
+    summary = {
+        "name": config.name,
+        "trajectories": len(results),
+        "frames": sum(r["frames"] for r in results),
+        "metric_waypoint_spacing": spacing,
+        "train": len(train),
+        "test": len(test),
+        "outcomes": outcomes,
+        "excursions": sum(r["excursions"] for r in results),
+        "families": list(config.families),
+        "scene_seeds": [config.seed_start, config.seed_start + config.scenes - 1],
+        "image_size": list(config.image_size),
+        "robot": asdict(SimConfig().robot),
+        "noise": asdict(config.noise),
+    }
+    (out / config.name / "sim_dataset.yaml").write_text(yaml.safe_dump(summary, sort_keys=False))
+    return summary
