@@ -1,0 +1,53 @@
+"""`strnet sim generate` writes a valid GNM dataset; `strnet sim topomap` writes evaluation maps."""
+
+import pickle
+
+import numpy as np
+import pytest
+import yaml
+from PIL import Image
+
+from strnet.cli import main
+from strnet.sim.datagen import GenerateConfig
+from strnet.sim.topomap import read_topomap
+
+
+def test_generate_writes_gnm_dataset(tmp_path):
+    out = tmp_path / "data"
+    rc = main(["sim", "generate", "--out", str(out), "--scenes", "2", "--trajs-per-scene", "2", "--name", "simtest",
+               "--min-length", "3", "--max-length", "6", "--image-size", "64", "48", "--excursion-prob", "0.05", "--no-progress"])
+    assert rc == 0
+    train = (out / "splits" / "simtest" / "train" / "traj_names.txt").read_text().split()
+    test = (out / "splits" / "simtest" / "test" / "traj_names.txt").read_text().split()
+    assert len(test) >= 1 and len(train) >= 1 and not set(train) & set(test)
+    distances, intervals = 0.0, 0
+    for name in train + test:
+        folder = out / "simtest" / name
+        data = pickle.loads((folder / "traj_data.pkl").read_bytes())
+        n = len(data["position"])
+        assert data["position"].shape == (n, 2) and data["yaw"].shape == (n,) and n >= 12
+        assert np.all(np.abs(data["yaw"]) <= np.pi + 1e-9)
+        assert sorted(int(p.stem) for p in folder.glob("*.jpg")) == list(range(n))
+        assert Image.open(folder / "0.jpg").size == (64, 48)
+        steps = np.linalg.norm(np.diff(data["position"], axis=0), axis=1)
+        assert steps.max() <= 0.5 / 4 + 1e-6  # never faster than max_v / frame_rate
+        distances += steps.sum()
+        intervals += len(steps)
+    config = yaml.safe_load((out / "data_config.yaml").read_text())
+    assert config["simtest"]["metric_waypoint_spacing"] == pytest.approx(distances / intervals, rel=1e-4)
+    manifest = yaml.safe_load((out / "simtest" / "sim_dataset.yaml").read_text())
+    assert manifest["scene_seeds"] == [0, 1] and manifest["trajectories"] == len(train) + len(test)
+
+
+def test_generate_rejects_evaluation_seeds(tmp_path):
+    with pytest.raises(ValueError, match="reserved for evaluation"):
+        GenerateConfig(out=str(tmp_path), scenes=2, seed_start=999_999)
+
+
+def test_topomap_command(tmp_path):
+    rc = main(["sim", "topomap", "--out", str(tmp_path), "--task", "basic", "--env", "outdoor", "--episodes", "1",
+               "--image-size", "32", "32"])
+    assert rc == 0
+    images, poses, meta = read_topomap(tmp_path / "basic_outdoor_000")
+    assert len(images) == len(poses) >= 3 and images[0].shape == (32, 32, 3)
+    np.testing.assert_allclose(poses[-1], meta["goal"], atol=1e-6)
