@@ -14,6 +14,8 @@ import sys
 # Modules that define `register(subparsers)`; each adds one or more sub-commands.
 COMMAND_MODULES = [
     "strnet.models.commands",
+    "strnet.sim.commands",
+    "strnet.evaluation.commands",
     "strnet.data.commands",
 ]
 
