@@ -70,24 +70,25 @@ def render_sample(
         axis.set_title(("goal " if col == len(context) else "obs ") + f"t={frame}", fontsize=9)
         axis.axis("off")
     axis = figure.add_subplot(grid[1, :])
-    # Robot frame drawn with x (forward) up and y (left) to the left: plot (-y, x).
+    # Robot frame drawn with x (forward) up and y (left) to the left: plot (y, x), then invert the y axis.
     path = np.vstack([np.zeros(2), actions[:, :2]])
-    axis.plot(-path[:, 1], path[:, 0], "-o", color="tab:blue", label="action labels (waypoints)")
+    axis.plot(path[:, 1], path[:, 0], "-o", color="tab:blue", label="action labels (waypoints)")
     heading = actions[:, 2:4]
-    axis.quiver(-actions[:, 1], actions[:, 0], -heading[:, 1], heading[:, 0], color="tab:blue", alpha=0.4, scale=20)
-    axis.plot([-goal_xy[1]], [goal_xy[0]], "*", color="tab:red", markersize=14, label=f"goal (t={goal})")
+    axis.quiver(actions[:, 1], actions[:, 0], heading[:, 1], heading[:, 0], color="tab:blue", alpha=0.4, angles="xy", scale_units="xy", scale=4)
+    axis.plot([goal_xy[1]], [goal_xy[0]], "*", color="tab:red", markersize=14, label=f"goal (t={goal})")
     axis.plot([0], [0], "^", color="black", markersize=10, label="robot at t")
     for k, (x, y) in enumerate(actions[:, :2], start=1):
-        axis.annotate(f"{k}: ({x / scale:.2f}, {y / scale:.2f})", (-y, x), fontsize=7, xytext=(4, 2), textcoords="offset points")
+        axis.annotate(f"{k}: ({x / scale:.2f}, {y / scale:.2f})", (y, x), fontsize=7, xytext=(4, 2), textcoords="offset points")
     distance = distance_label(index, goal, ws, 0)
     axis.set_title(
         f"{trajectory} t={index}, goal distance {distance}; labels in metres, annotated in model units "
         f"(/ {scale:g} = metric_waypoint_spacing x waypoint_spacing)",
         fontsize=9,
     )
-    axis.set_xlabel("-y (m, left of robot is left)")
+    axis.set_xlabel("y (m, robot's left drawn to the left)")
     axis.set_ylabel("x (m, forward)")
     axis.set_aspect("equal", adjustable="datalim")
+    axis.invert_xaxis()
     axis.grid(True, alpha=0.3)
     axis.legend(fontsize=8, loc="best")
     figure.tight_layout()
