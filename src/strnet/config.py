@@ -61,6 +61,7 @@ class DiffusionPolicyConfig(PolicyConfig):
     down_dims: list[int] = field(default_factory=lambda: [64, 128, 256])
     num_diffusion_iters: int = 10
     cond_predict_scale: bool = False
+    attn_unet: bool = False
     action_stats: dict[str, list[float]] = field(default_factory=lambda: {k: list(v) for k, v in DEFAULT_ACTION_STATS.items()})
 
     def __post_init__(self) -> None:
@@ -69,6 +70,8 @@ class DiffusionPolicyConfig(PolicyConfig):
             _fail(self, "learn_angle", self.learn_angle, "False (the diffusion policies predict (x, y) deltas)")
         if self.cond_predict_scale:
             _fail(self, "cond_predict_scale", self.cond_predict_scale, "False (the reference checkpoints use bias-only FiLM)")
+        if self.attn_unet:
+            _fail(self, "attn_unet", self.attn_unet, "False (the reference never built the attention UNet)")
         if not isinstance(self.encoding_size, int) or self.encoding_size < 16:
             _fail(self, "encoding_size", self.encoding_size, "an integer >= 16")
         self.down_dims = [int(v) for v in self.down_dims]

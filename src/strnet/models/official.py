@@ -91,6 +91,8 @@ def read_state_dict(source: str | Path | Mapping[str, Any], trust_pickle: bool =
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as error:
+        if "Weights only load failed" not in str(error):
+            raise CheckpointError(f"{path} is not a readable PyTorch checkpoint ({error})") from None
         if not trust_pickle:
             raise CheckpointError(
                 f"{path} holds pickled Python objects (e.g. a whole ViNT module saved by the reference "
@@ -99,8 +101,8 @@ def read_state_dict(source: str | Path | Mapping[str, Any], trust_pickle: bool =
                 f"with `strnet export-official` and share the weights-only file. ({error})"
             ) from None
         obj = torch.load(path, map_location="cpu", weights_only=False, pickle_module=_TolerantPickleModule)
-    except (RuntimeError, EOFError, OSError) as error:
-        raise CheckpointError(f"{path} is not a readable PyTorch checkpoint: {error}") from None
+    except Exception as error:  # torch raises many types on garbage; all mean the same to the user
+        raise CheckpointError(f"{path} is not a readable PyTorch checkpoint ({type(error).__name__}: {error})") from None
     return _unwrap(obj, str(path)), str(path)
 
 

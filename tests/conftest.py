@@ -1,0 +1,35 @@
+"""Shared test helpers: where the golden fixtures live, small seeded inputs."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+import torch
+
+FIXTURES = Path(os.environ.get("STRNET_FIXTURES", Path(__file__).resolve().parents[2] / "shared" / "fixtures"))
+TEST_DATA = Path(__file__).resolve().parent / "data"
+
+
+@pytest.fixture(scope="session")
+def fixtures_dir() -> Path:
+    if not (FIXTURES / "strnet_golden.safetensors").is_file():
+        raise FileNotFoundError(
+            f"golden fixtures not found in {FIXTURES}; set STRNET_FIXTURES to the shared/fixtures folder"
+        )
+    return FIXTURES
+
+
+def load_golden(fixtures_dir: Path, name: str) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+    """(state dict as float32, other tensors) of a golden file."""
+    from safetensors.torch import load_file
+
+    data = load_file(str(fixtures_dir / name))
+    state = {
+        k[len("state_dict."):]: (v.float() if v.is_floating_point() else v)
+        for k, v in data.items()
+        if k.startswith("state_dict.")
+    }
+    rest = {k: v for k, v in data.items() if not k.startswith("state_dict.")}
+    return state, rest

@@ -1,0 +1,26 @@
+"""`strnet models` prints every registered policy with the reference parameter counts."""
+
+from __future__ import annotations
+
+import json
+
+from strnet.cli import main
+
+
+def test_models_table_counts(capsys):
+    assert main(["models", "--repeats", "0", "--json"]) == 0
+    rows = {r["policy"]: r for r in json.loads(capsys.readouterr().out)}
+    # DESIGN.md section 4: the reference builds, and the same minus the unused _fc / sa_layer tensors.
+    assert rows["strnet"]["reference"] == 15_693_941
+    assert rows["strnet"]["encoder"] + 2 * (1000 * 1280 + 1000) == 11_826_898
+    assert rows["strnet"]["action_head"] == 3_849_538 and rows["strnet"]["distance_head"] == 17_505
+    assert rows["nomad"]["reference"] == 19_049_675
+    assert rows["vint"]["reference"] == 29_662_397
+    assert {"nomad, no history", "strnet, neither module"} <= set(rows)
+
+
+def test_models_table_prints_timing(capsys):
+    assert main(["models", "--repeats", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "| strnet | 9,264,898 | 3,849,538 | 17,505 | 13,131,941 | 15,693,941 |" in out
+    assert "control step (ms)" in out
