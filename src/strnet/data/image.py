@@ -110,12 +110,10 @@ def frames_to_tensor(frames: np.ndarray, normalize: bool = True):
     frames = np.asarray(frames)
     if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
         raise ValueError(f"frames_to_tensor expects (K, H, W, 3) uint8, got {frames.shape} {frames.dtype}")
-    if not frames.flags.writeable or not frames.flags.c_contiguous:
-        frames = np.array(frames)  # PIL-backed and memory-mapped arrays are read-only
-    tensor = torch.from_numpy(frames).permute(0, 3, 1, 2).float().div_(255.0)
+    # NumPy, single-threaded: torch's intra-op threads only add contention on tensors this small.
+    scaled = frames.astype(np.float32) * np.float32(1.0 / 255.0)
     if normalize:
-        mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
-        std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
-        tensor = (tensor - mean) / std
-    k, _, h, w = tensor.shape
-    return tensor.reshape(k * 3, h, w)
+        scaled -= np.asarray(IMAGENET_MEAN, dtype=np.float32)
+        scaled /= np.asarray(IMAGENET_STD, dtype=np.float32)
+    k, h, w, _ = frames.shape
+    return torch.from_numpy(np.ascontiguousarray(scaled.transpose(0, 3, 1, 2)).reshape(k * 3, h, w))
