@@ -24,6 +24,11 @@ The sample dict: `obs_image`, `goal_image` float32 images (ImageNet-normalised u
 () float32; `goal_pos` (2,) float32; `dataset_index` () int64; provenance: `trajectory` (str),
 `current_index` () int64, `goal_trajectory` (str), `goal_index` () int64 (frame in
 `goal_trajectory`), `goal_is_negative` () bool, `sample_index` () int64.
+
+Caches (sample index and decoded frames) go to `<cache_dir>/<dataset>/<split>/` when
+`SamplingConfig.cache_dir` is set, else into the split folder next to traj_names.txt (where the
+reference keeps its LMDB); their file names carry a hash of every parameter and file fingerprint they
+depend on, so stale caches are never reused.
 """
 
 from __future__ import annotations

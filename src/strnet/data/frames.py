@@ -96,8 +96,8 @@ class MemmapFrames:
         if not path.is_file():
             path.parent.mkdir(parents=True, exist_ok=True)
             temp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-            array = np.lib.format.open_memmap(temp, mode="w+", dtype=np.uint8, shape=(table.num_frames, height, width, 3))
             try:
+                array = np.lib.format.open_memmap(temp, mode="w+", dtype=np.uint8, shape=(table.num_frames, height, width, 3))
                 bar = tqdm(total=table.num_frames, desc=f"caching frames of {data_folder.name}", unit="frame", disable=not progress)
                 with bar:
                     for traj, name in enumerate(table.names):
@@ -106,11 +106,10 @@ class MemmapFrames:
                             array[start + i] = load_frame(frame_path(data_folder / name, i), (width, height))
                         bar.update(table.length(traj))
                 array.flush()
-                del array
+                del array  # close the map before the rename
                 os.replace(temp, path)
             except BaseException:
                 # A half-written cache must never be found under the final name.
-                del array
                 temp.unlink(missing_ok=True)
                 raise
             if log is not None:
