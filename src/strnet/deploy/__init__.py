@@ -1,0 +1,46 @@
+"""Deployment: topological maps, the navigation / exploration loop, controllers, servers, ROS, ONNX.
+
+Everything here is framework-free except the thin adapters (`server`, `ros1_node`, `ros2_node`), and
+the heavy parts (PyTorch, onnxruntime, ROS) are imported inside the functions that need them, so
+`import strnet.deploy` stays light (STYLE.md rule 12). DESIGN.md section 6 gives the reference
+semantics that `Navigator` follows.
+
+    topomap = Topomap.load("topomaps/lab")
+    navigator = Navigator(TorchBackend(policy), NavigatorConfig.from_robot_yaml("robot.yaml"))
+    navigator.reset(topomap)              # or a goal image, or None to explore
+    decision = navigator.step(frame)      # waypoint, sampled trajectories, distances, subgoal, reached
+    v, w = PDController(navigator.config.robot).command(decision.waypoint)
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_LAZY = {
+    "RobotConfig": "strnet.deploy.robot_config",
+    "Topomap": "strnet.deploy.topomap",
+    "select_nodes": "strnet.deploy.topomap",
+    "FrameFeatureCache": "strnet.deploy.feature_cache",
+    "TorchBackend": "strnet.deploy.backend",
+    "load_policy": "strnet.deploy.backend",
+    "Navigator": "strnet.deploy.navigator",
+    "NavigatorConfig": "strnet.deploy.navigator",
+    "Decision": "strnet.deploy.navigator",
+    "PDController": "strnet.deploy.pd_controller",
+    "pd_command": "strnet.deploy.pd_controller",
+    "CameraModel": "strnet.deploy.projection",
+    "project_ground_points": "strnet.deploy.projection",
+    "draw_overlay": "strnet.deploy.overlay",
+    "export_onnx": "strnet.deploy.onnx_export",
+    "OnnxBackend": "strnet.deploy.onnx_backend",
+    "PolicyServer": "strnet.deploy.server",
+}
+
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'strnet.deploy' has no attribute {name!r}")

@@ -1,0 +1,244 @@
+"""The navigation and exploration loop, stateful and framework-free (DESIGN.md section 6).
+
+`Navigator.reset(goal)` takes a `Topomap`, a goal image or None (explore with the goal masked);
+`Navigator.step(frame)` appends the camera frame to the context and returns a `Decision`.
+
+Reference semantics (visualnav-transformer `deployment/src/navigate.py`, `explore.py`):
+- topomap: the context is encoded against the nodes `closest - radius .. closest + radius` (clipped to
+  the map); the arg-min of the predicted distances is the new closest node; the subgoal is that node,
+  or the next node of the window when its distance is below `close_threshold`; `reached` when the
+  closest node is the last node. (The reference window reaches one node further ahead, to
+  closest + radius + 1; we use the symmetric window of DESIGN.md section 6.)
+- goal image: the same with a one-node map; `reached` when the predicted distance is below
+  `goal_threshold`.
+- explore: the goal is masked (NoMaD's key padding; STRNet's learned null token, our extension) with
+  an all-zero goal image in place of the reference's random one (it is masked out either way).
+- `num_samples` trajectories are sampled from the subgoal's condition; waypoint `waypoint_index` of
+  sample 0 is followed; waypoints are scaled from normalised units to metres by max_v / frame_rate.
+- the reference waits until the context holds c + 1 frames; `pad_context=True` instead repeats the
+  first frame, so that a decision comes back from the first step (what the NavDP harness expects).
+
+`mode` selects how the condition is computed, all three giving the same decisions:
+- "cached": each frame through the observation trunk once (FrameFeatureCache), the (c+1, D) tokens
+  shared by all candidates, the goal trunk once per candidate in one batch, then `fuse`;
+- "uncached": the same operations, but every context frame re-encoded for every candidate at every
+  step (frame by frame, so the arithmetic is identical to "cached" and decisions match bit for bit);
+- "reference": the reference's single `encode` call on the context stacked once per candidate.
+  Batched convolutions round differently from single-frame ones, so "reference" matches the other two
+  to float tolerance (about 1e-5), not bit for bit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from strnet.deploy.feature_cache import FrameFeatureCache
+from strnet.deploy.observation import prepare_frame
+from strnet.deploy.robot_config import RobotConfig
+
+MODES = ("cached", "uncached", "reference")
+
+
+@dataclass
+class NavigatorConfig:
+    """Deployment arguments of the reference navigate.py plus the robot.yaml keys."""
+
+    radius: int = 4
+    close_threshold: float = 3.0
+    goal_threshold: float | None = None  # image-goal stop distance; None means close_threshold
+    waypoint_index: int = 2
+    num_samples: int = 8
+    pad_context: bool = False
+    mode: str = "cached"
+    robot: RobotConfig = field(default_factory=RobotConfig)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.robot, dict):
+            self.robot = RobotConfig.from_mapping(self.robot)
+        if not isinstance(self.radius, int) or self.radius < 0:
+            raise ValueError(f"NavigatorConfig: radius={self.radius!r} must be an integer >= 0")
+        if not isinstance(self.num_samples, int) or self.num_samples < 1:
+            raise ValueError(f"NavigatorConfig: num_samples={self.num_samples!r} must be an integer >= 1")
+        if not isinstance(self.waypoint_index, int) or self.waypoint_index < 0:
+            raise ValueError(f"NavigatorConfig: waypoint_index={self.waypoint_index!r} must be an integer >= 0")
+        if self.mode not in MODES:
+            raise ValueError(f"NavigatorConfig: mode={self.mode!r} is not one of {MODES}")
+
+    @classmethod
+    def from_robot_yaml(cls, path: str | Path | None, **args: Any) -> "NavigatorConfig":
+        robot = RobotConfig.from_yaml(path) if path is not None else RobotConfig()
+        return cls(robot=robot, **args)
+
+    def to_dict(self) -> dict[str, Any]:
+        data = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "robot"}
+        return {**data, "robot": self.robot.to_dict()}
+
+
+@dataclass
+class Decision:
+    """One control decision. Trajectories and the waypoint are in metres in the robot frame (x forward, y left)."""
+
+    step: int
+    ready: bool
+    task: str  # "topomap", "image_goal" or "explore"
+    waypoint: np.ndarray | None = None  # (2,)
+    trajectories: np.ndarray | None = None  # (num_samples, L, 2); sample 0 is followed
+    distances: np.ndarray | None = None  # (K,) predicted temporal distances over the window
+    window: tuple[int, int] | None = None  # first and last node of the window, inclusive
+    closest_node: int | None = None
+    subgoal: int | None = None
+    reached: bool = False
+
+    def to_dict(self) -> dict[str, Any]:
+        def plain(value: Any) -> Any:
+            if isinstance(value, np.ndarray):
+                return np.round(value.astype(np.float64), 6).tolist()
+            if isinstance(value, tuple):
+                return list(value)
+            return value
+
+        return {f.name: plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+
+class Navigator:
+    """Stateful goal-image navigation / exploration over a backend (TorchBackend or OnnxBackend)."""
+
+    def __init__(self, backend, config: NavigatorConfig | None = None, seed: int | None = 0) -> None:
+        self.backend = backend
+        self.config = config or NavigatorConfig()
+        if self.config.waypoint_index >= backend.len_traj_pred:
+            raise ValueError(
+                f"NavigatorConfig: waypoint_index={self.config.waypoint_index} but the policy predicts "
+                f"{backend.len_traj_pred} waypoints"
+            )
+        self.cache = FrameFeatureCache(backend.context_size + 1)
+        self.generator = backend.make_generator(seed)
+        self.task = "explore"
+        self.goal_frames: np.ndarray | None = None  # (N, 3, H, W) model inputs of the nodes / goal
+        self.topomap = None
+        self.closest_node = 0
+        self.steps = 0
+        if backend.can_mask_goal:
+            self.reset(None)
+        else:
+            self.task = "none"  # ViNT cannot explore: reset(goal) must come first
+
+    # ---------------------------------------------------------------------------------------------
+    # Goals
+
+    def set_goal(self, goal: Any, start_node: int = 0) -> None:
+        """Change the goal (Topomap, goal image or None) and keep the frame context."""
+        from strnet.deploy.topomap import Topomap
+
+        size = self.backend.image_size
+        self.topomap = None
+        if goal is None:
+            if not self.backend.can_mask_goal:
+                raise ValueError(f"{self.backend.arch} cannot explore (no goal masking); give a goal image or a topomap")
+            self.task, self.goal_frames = "explore", None
+        elif isinstance(goal, Topomap):
+            if not 0 <= start_node <= goal.last_node:
+                raise ValueError(f"start_node={start_node} is outside the topomap's nodes 0..{goal.last_node}")
+            self.task, self.topomap = "topomap", goal
+            self.goal_frames = np.stack([prepare_frame(img, size, f"topomap node {i}") for i, img in enumerate(goal.images)])
+        else:
+            self.task = "image_goal"
+            self.goal_frames = prepare_frame(goal, size, "goal image")[None]
+        self.closest_node = int(start_node)
+
+    def reset(self, goal: Any = None, start_node: int = 0, seed: int | None = None) -> None:
+        """Clear the frame context and set the goal; a seed also re-seeds the sampler."""
+        self.cache.clear()
+        self.steps = 0
+        if seed is not None:
+            self.generator = self.backend.make_generator(seed)
+        self.set_goal(goal, start_node)
+
+    # ---------------------------------------------------------------------------------------------
+    # The control step
+
+    def step(self, frame: Any) -> Decision:
+        """Add the newest camera frame (PIL, (H, W, 3) uint8, or encoded bytes) and decide."""
+        config = self.config
+        if self.task == "none":
+            raise ValueError(f"{self.backend.arch} navigator has no goal: call reset(topomap or goal image) first")
+        array = prepare_frame(frame, self.backend.image_size, f"frame {self.steps}")
+        self.cache.push(array, self.backend.encode_observations if config.mode == "cached" else _no_features)
+        step = self.steps
+        self.steps += 1
+        if not self.cache.full:
+            if not config.pad_context:
+                return Decision(step=step, ready=False, task=self.task, closest_node=self._closest_or_none())
+            self.cache.pad_to_capacity()
+
+        if self.task == "explore":
+            cond = self._condition(self.goal_frames_for_explore(), masked=True)
+            distances, window, subgoal_index, subgoal, reached = None, None, 0, None, False
+        else:
+            start, end = self._window()
+            cond = self._condition(self.goal_frames[start : end + 1], masked=False)
+            distances = self.backend.predict_distance(cond)
+            best = int(np.argmin(distances))
+            subgoal_index = min(best + int(distances[best] < config.close_threshold), len(distances) - 1)
+            self.closest_node = start + best
+            window, subgoal = (start, end), start + subgoal_index
+            if self.task == "topomap":
+                reached = self.closest_node == self.topomap.last_node
+            else:
+                threshold = config.goal_threshold if config.goal_threshold is not None else config.close_threshold
+                reached = bool(distances[0] < threshold)
+        samples = self.backend.sample(cond[subgoal_index : subgoal_index + 1], config.num_samples, self.generator)
+        trajectories = samples * config.robot.metres_per_unit
+        return Decision(
+            step=step,
+            ready=True,
+            task=self.task,
+            waypoint=trajectories[0, config.waypoint_index].copy(),
+            trajectories=trajectories,
+            distances=distances,
+            window=window,
+            closest_node=self._closest_or_none(),
+            subgoal=subgoal,
+            reached=bool(reached),
+        )
+
+    def goal_frames_for_explore(self) -> np.ndarray:
+        """The stand-in goal image of exploration, (1, 3, H, W) zeros (masked out by the policy)."""
+        w, h = self.backend.image_size
+        return np.zeros((1, 3, h, w), dtype=np.float32)
+
+    def _closest_or_none(self) -> int | None:
+        return self.closest_node if self.task != "explore" else None
+
+    def _window(self) -> tuple[int, int]:
+        last = len(self.goal_frames) - 1
+        radius = self.config.radius
+        return max(self.closest_node - radius, 0), min(self.closest_node + radius, last)
+
+    def _condition(self, goals: np.ndarray, masked: bool) -> np.ndarray:
+        """goals (K, 3, H, W) -> condition vectors (K, D') of the current context against each goal."""
+        backend, k = self.backend, goals.shape[0]
+        mask = None
+        if backend.can_mask_goal:
+            mask = np.full((k,), 1 if masked else 0, dtype=np.int64)
+        frames = self.cache.frames()
+        current = np.repeat(frames[-1:], k, axis=0)
+        if self.config.mode == "reference":
+            obs_img = frames.reshape(1, -1, *frames.shape[2:]).repeat(k, axis=0)
+            return backend.encode(obs_img, goals, mask)
+        if self.config.mode == "cached":
+            tokens = np.repeat(self.cache.tokens()[None], k, axis=0)
+        else:
+            tokens = np.stack([np.concatenate([backend.encode_observations(f[None]) for f in frames]) for _ in range(k)])
+        goal_tokens = backend.encode_goals(current, goals)
+        return backend.fuse(tokens, goal_tokens, mask)
+
+
+def _no_features(frames: np.ndarray) -> np.ndarray:
+    """Feature stand-in for the modes that re-encode frames themselves."""
+    return np.zeros((frames.shape[0], 0), dtype=np.float32)

@@ -1,0 +1,208 @@
+"""Export a policy as ONNX graphs, one per step of the encoder factorisation (DESIGN.md section 3).
+
+`export_onnx(policy, out_dir)` writes, each with a dynamic batch axis:
+  obs_trunk.onnx       frames (N, 3, H, W)                         -> obs_tokens (N, D)
+  goal_trunk.onnx      current (B, 3, H, W), goal (B, 3, H, W)     -> goal_tokens (B, D)
+  fusion.onnx          obs_tokens (B, c+1, D), goal_tokens (B, D) [, goal_mask (B,) int64] -> cond (B, D')
+  noise_predictor.onnx sample (B, L, 2), timestep (B,) int64, cond (B, D) -> noise (B, L, 2)   (NoMaD, STRNet)
+  action_head.onnx     cond (B, 32) -> waypoints (B, L, 2 or 4)                               (ViNT)
+  distance_head.onnx   cond (B, D') -> distance (B, 1)
+and `strnet_onnx.yaml` with the policy config, the action range and the DDPM schedule, so that the
+onnxruntime backend (onnx_backend.py) can sample without PyTorch. The EfficientNet trunks switch to
+plain swish first (`export_friendly`, numerically identical). ViNT's fusion has no mask input.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from pathlib import Path
+from typing import Any
+
+METADATA_FILE = "strnet_onnx.yaml"
+OPSET = 18
+
+
+class _ExportFunctional:
+    """torch.nn.functional with adaptive 3-D average pooling expressed as fixed-kernel pooling.
+
+    Neither ONNX exporter converts `adaptive_avg_pool3d`; when every output size divides its input
+    size (STRNet's multi-resolution pooling of a 16x16 map to 16, 8 and 4) it equals `avg_pool3d`
+    with kernel = stride = input // output, which exports. Other sizes are an error, not a silent
+    approximation.
+    """
+
+    def __init__(self, functional) -> None:
+        self._functional = functional
+
+    def __getattr__(self, name: str):
+        return getattr(self._functional, name)
+
+    def adaptive_avg_pool3d(self, x, output_size):
+        sizes = x.shape[-3:]
+        if any(int(s) % int(o) for s, o in zip(sizes, output_size)):
+            raise ValueError(f"ONNX export: adaptive pooling {tuple(sizes)} -> {tuple(output_size)} has no fixed-kernel equivalent")
+        kernel = tuple(int(s) // int(o) for s, o in zip(sizes, output_size))
+        return self._functional.avg_pool3d(x, kernel_size=kernel, stride=kernel)
+
+
+@contextlib.contextmanager
+def _exportable_strnet_pooling():
+    import strnet.models.strnet as strnet_module
+
+    original = strnet_module.F
+    strnet_module.F = _ExportFunctional(original)
+    try:
+        yield
+    finally:
+        strnet_module.F = original
+
+
+def _wrappers(policy):
+    import torch
+    from torch import nn
+
+    class ObsTrunk(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.policy = policy
+
+        def forward(self, frames: torch.Tensor) -> torch.Tensor:
+            return self.policy.encode_observations(frames)
+
+    class GoalTrunk(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.policy = policy
+
+        def forward(self, current: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+            return self.policy.encode_goals(current, goal)
+
+    class Fusion(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.policy = policy
+
+        def forward(self, obs_tokens: torch.Tensor, goal_tokens: torch.Tensor, goal_mask: torch.Tensor | None = None) -> torch.Tensor:
+            return self.policy.fuse(obs_tokens, goal_tokens, goal_mask)
+
+    class NoisePredictor(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.policy = policy
+
+        def forward(self, sample: torch.Tensor, timestep: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+            return self.policy.predict_noise(sample, timestep, cond)
+
+    class ActionHead(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.policy = policy
+
+        def forward(self, cond: torch.Tensor) -> torch.Tensor:
+            return self.policy.predict_actions(cond)
+
+    class DistanceHead(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.policy = policy
+
+        def forward(self, cond: torch.Tensor) -> torch.Tensor:
+            return self.policy.predict_distance(cond)
+
+    return ObsTrunk(), GoalTrunk(), Fusion(), NoisePredictor(), ActionHead(), DistanceHead()
+
+
+@contextlib.contextmanager
+def _quiet():
+    """The dynamo exporter prints progress lines and warnings; keep the CLI's output readable."""
+    import io
+    import logging
+    import warnings
+
+    loggers = [logging.getLogger(name) for name in ("torch.onnx", "torch._export", "torch.export", "onnxscript")]
+    levels = [logger.level for logger in loggers]
+    for logger in loggers:
+        logger.setLevel(logging.ERROR)
+    try:
+        with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            yield
+    finally:
+        for logger, level in zip(loggers, levels):
+            logger.setLevel(level)
+
+
+def example_inputs(policy, batch: int = 2) -> dict[str, dict[str, Any]]:
+    """Example input tensors of every graph, by graph name (also used by the parity test)."""
+    import torch
+
+    config = policy.config
+    w, h = config.image_size
+    c = config.context_size
+    d = config.encoding_size if policy.arch != "vint" else config.obs_encoding_size
+    cond_dim = config.encoding_size if policy.arch != "vint" else 32
+    g = torch.Generator().manual_seed(0)
+    inputs: dict[str, dict[str, Any]] = {
+        "obs_trunk": {"frames": torch.randn(batch * (c + 1), 3, h, w, generator=g)},
+        "goal_trunk": {"current": torch.randn(batch, 3, h, w, generator=g), "goal": torch.randn(batch, 3, h, w, generator=g)},
+        "fusion": {"obs_tokens": torch.randn(batch, c + 1, d, generator=g), "goal_tokens": torch.randn(batch, d, generator=g)},
+        "distance_head": {"cond": torch.randn(batch, cond_dim, generator=g)},
+    }
+    if policy.arch == "vint":
+        inputs["action_head"] = {"cond": torch.randn(batch, cond_dim, generator=g)}
+    else:
+        inputs["fusion"]["goal_mask"] = torch.tensor([0, 1] * (batch // 2) + [0] * (batch % 2), dtype=torch.int64)
+        inputs["noise_predictor"] = {
+            "sample": torch.randn(batch, config.len_traj_pred, 2, generator=g),
+            "timestep": torch.arange(batch, dtype=torch.int64) % config.num_diffusion_iters,
+            "cond": torch.randn(batch, cond_dim, generator=g),
+        }
+    return inputs
+
+
+def export_onnx(policy, out_dir: str | os.PathLike, optimize: bool = True) -> dict[str, Path]:
+    """Write the graphs and the metadata YAML; returns {graph name: path}.
+
+    `optimize` runs the exporter's graph optimiser (constant folding, fusions): slower to export,
+    faster to run.
+    """
+    import copy
+
+    import torch
+    import yaml
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    policy = copy.deepcopy(policy).cpu().eval()
+    for trunk in (policy.obs_encoder, policy.goal_encoder) if policy.arch == "vint" else (policy.vision_encoder.obs_encoder, policy.vision_encoder.goal_encoder):
+        trunk.export_friendly()
+    obs, goal, fusion, noise, actions, distance = _wrappers(policy)
+    modules = {"obs_trunk": obs, "goal_trunk": goal, "fusion": fusion, "distance_head": distance}
+    modules.update({"action_head": actions} if policy.arch == "vint" else {"noise_predictor": noise})
+    outputs = {"obs_trunk": "obs_tokens", "goal_trunk": "goal_tokens", "fusion": "cond", "noise_predictor": "noise", "action_head": "waypoints", "distance_head": "distance"}
+    inputs = example_inputs(policy)
+    paths: dict[str, Path] = {}
+    for name, module in modules.items():
+        args = inputs[name]
+        path = out_dir / f"{name}.onnx"
+        batch = torch.export.Dim("batch", min=1, max=4096)
+        dynamic = {key: {0: batch} for key in args}
+        # The dynamo exporter: the TorchScript one cannot keep STRNet's pooling and roll sizes static
+        # under a dynamic batch axis.
+        with torch.no_grad(), _exportable_strnet_pooling(), _quiet():
+            torch.onnx.export(
+                module, tuple(args.values()), str(path), input_names=list(args), output_names=[outputs[name]],
+                dynamic_shapes=dynamic, opset_version=OPSET, dynamo=True, external_data=False, optimize=optimize,
+            )
+        paths[name] = path
+    config = policy.config.to_dict()
+    metadata: dict[str, Any] = {"arch": policy.arch, "config": config, "graphs": {k: p.name for k, p in paths.items()}, "opset": OPSET}
+    if policy.arch != "vint":
+        scheduler = policy.noise_scheduler
+        metadata["action_min"] = [float(v) for v in policy.action_min]
+        metadata["action_max"] = [float(v) for v in policy.action_max]
+        metadata["alphas_cumprod"] = [float(v) for v in scheduler.alphas_cumprod]
+        metadata["timesteps"] = [int(t) for t in scheduler.timesteps]
+    (out_dir / METADATA_FILE).write_text(yaml.safe_dump(metadata, sort_keys=False))
+    return paths
