@@ -123,24 +123,22 @@ class Navigator:
         self.topomap = None
         self.closest_node = 0
         self.steps = 0
-        if backend.can_mask_goal:
-            self.reset(None)
-        else:
-            self.task = "none"  # ViNT cannot explore: reset(goal) must come first
+        self.reset(None)
 
     # ---------------------------------------------------------------------------------------------
     # Goals
 
     def set_goal(self, goal: Any, start_node: int = 0) -> None:
-        """Change the goal (Topomap, goal image or None) and keep the frame context."""
+        """Change the goal (Topomap, goal image or None to explore) and keep the frame context."""
         from strnet.deploy.topomap import Topomap
 
         size = self.backend.image_size
         self.topomap = None
+        self.goal = goal
         if goal is None:
-            if not self.backend.can_mask_goal:
-                raise ValueError(f"{self.backend.arch} cannot explore (no goal masking); give a goal image or a topomap")
-            self.task, self.goal_frames = "explore", None
+            # ViNT cannot explore: it waits for a goal, and step() says so.
+            self.task = "explore" if self.backend.can_mask_goal else "none"
+            self.goal_frames = None
         elif isinstance(goal, Topomap):
             if not 0 <= start_node <= goal.last_node:
                 raise ValueError(f"start_node={start_node} is outside the topomap's nodes 0..{goal.last_node}")
@@ -166,7 +164,7 @@ class Navigator:
         """Add the newest camera frame (PIL, (H, W, 3) uint8, or encoded bytes) and decide."""
         config = self.config
         if self.task == "none":
-            raise ValueError(f"{self.backend.arch} navigator has no goal: call reset(topomap or goal image) first")
+            raise ValueError(f"{self.backend.arch} cannot explore (no goal masking): call reset(topomap or goal image) first")
         array = prepare_frame(frame, self.backend.image_size, f"frame {self.steps}")
         self.cache.push(array, self.backend.encode_observations if config.mode == "cached" else _no_features)
         step = self.steps
