@@ -1,0 +1,116 @@
+"""Navigator: reference semantics, the frame-feature cache equals the uncached computation exactly."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from strnet.deploy.backend import TorchBackend
+from strnet.deploy.navigator import Navigator, NavigatorConfig
+from strnet.deploy.robot_config import RobotConfig
+from strnet.deploy.topomap import Topomap
+from test_deploy_support import frames, one_thread, tiny_policy  # noqa: F401 (autouse fixture)
+
+
+def _run(arch: str, mode: str, goal, steps: int = 4, seed: int = 7):
+    navigator = Navigator(TorchBackend(tiny_policy(arch)), NavigatorConfig(radius=1, mode=mode), seed=seed)
+    navigator.reset(goal, start_node=1 if isinstance(goal, Topomap) else 0)
+    return navigator, [navigator.step(frame) for frame in frames(steps, seed=1)]
+
+
+@pytest.mark.parametrize("arch", ["strnet", "nomad", "vint"])
+def test_cached_decisions_equal_uncached_exactly(arch):
+    topomap = Topomap.from_frames(frames(5, seed=2))
+    cached_nav, cached = _run(arch, "cached", topomap)
+    _, uncached = _run(arch, "uncached", topomap)
+    _, reference = _run(arch, "reference", topomap)
+    assert [d.ready for d in cached] == [False, False, True, True]  # context_size 2: the reference waits
+    for a, b, r in zip(cached, uncached, reference):
+        assert (a.closest_node, a.subgoal, a.window, a.reached) == (b.closest_node, b.subgoal, b.window, b.reached)
+        if not a.ready:
+            continue
+        np.testing.assert_array_equal(a.distances, b.distances)
+        np.testing.assert_array_equal(a.trajectories, b.trajectories)
+        np.testing.assert_array_equal(a.waypoint, b.waypoint)
+        # The reference's single batched encode rounds differently (batched convolutions), not more.
+        assert (a.closest_node, a.subgoal) == (r.closest_node, r.subgoal)
+        np.testing.assert_allclose(a.distances, r.distances, atol=1e-4)
+        np.testing.assert_allclose(a.trajectories, r.trajectories, atol=1e-4)
+    # Each camera frame went through the observation trunk exactly once.
+    assert cached_nav.cache.frames_encoded == 4
+
+
+@pytest.mark.parametrize("arch", ["strnet", "nomad"])
+def test_exploration_cached_equals_uncached(arch):
+    _, cached = _run(arch, "cached", None)
+    _, uncached = _run(arch, "uncached", None)
+    last_a, last_b = cached[-1], uncached[-1]
+    assert last_a.task == "explore" and last_a.distances is None and last_a.closest_node is None
+    np.testing.assert_array_equal(last_a.trajectories, last_b.trajectories)
+
+
+def test_vint_cannot_explore():
+    navigator = Navigator(TorchBackend(tiny_policy("vint")))
+    with pytest.raises(ValueError, match="cannot explore"):
+        navigator.step(frames(1)[0])
+
+
+def test_decision_shapes_and_scaling():
+    robot = RobotConfig(max_v=0.4, frame_rate=2.0)
+    navigator = Navigator(TorchBackend(tiny_policy("strnet")), NavigatorConfig(num_samples=3, pad_context=True, robot=robot), seed=0)
+    navigator.reset(frames(1, seed=5)[0])
+    decision = navigator.step(frames(1)[0])
+    assert decision.ready and decision.task == "image_goal"  # pad_context: a decision from the first frame
+    assert decision.trajectories.shape == (3, 8, 2) and decision.distances.shape == (1,)
+    np.testing.assert_array_equal(decision.waypoint, decision.trajectories[0, 2])
+    # Same generator state -> the raw samples times max_v / frame_rate = 0.2.
+    again = Navigator(TorchBackend(tiny_policy("strnet")), NavigatorConfig(num_samples=3, pad_context=True), seed=0)
+    again.reset(frames(1, seed=5)[0])
+    np.testing.assert_allclose(decision.trajectories, again.step(frames(1)[0]).trajectories * 0.2 / 0.05, rtol=1e-6)
+    assert set(decision.to_dict()) >= {"waypoint", "trajectories", "distances", "closest_node", "subgoal", "reached"}
+
+
+class LineBackend:
+    """A fake backend: frames are constant images whose value v encodes a position; distance = |goal - now|."""
+
+    arch, context_size, image_size, len_traj_pred, can_mask_goal, name = "fake", 0, (32, 32), 8, True, "fake"
+
+    def make_generator(self, seed):
+        return None
+
+    def encode_observations(self, f):
+        return f.reshape(f.shape[0], -1)[:, :1]
+
+    def encode_goals(self, current, goals):
+        return goals.reshape(goals.shape[0], -1)[:, :1]
+
+    def fuse(self, obs_tokens, goal_tokens, goal_mask):
+        return np.concatenate([obs_tokens[:, -1], goal_tokens], axis=1)
+
+    def predict_distance(self, cond):
+        return np.abs(cond[:, 1] - cond[:, 0]) * 10.0
+
+    def sample(self, cond, num_samples, generator):
+        return np.ones((num_samples, 8, 2), dtype=np.float32)
+
+
+def _level(value: int) -> np.ndarray:
+    return np.full((32, 32, 3), value * 20, dtype=np.uint8)
+
+
+def test_reference_localisation_semantics():
+    """Window closest +- radius, arg-min distance, next node below close_threshold, reached at the last node."""
+    from strnet.deploy.observation import prepare_frame
+
+    topomap = Topomap.from_frames([_level(i) for i in range(10)])
+    step_per_node = 10 * float(prepare_frame(_level(1), (32, 32))[0, 0, 0] - prepare_frame(_level(0), (32, 32))[0, 0, 0])
+    navigator = Navigator(LineBackend(), NavigatorConfig(radius=2, close_threshold=0.5 * step_per_node))
+    navigator.reset(topomap)
+    decision = navigator.step(_level(1))
+    assert decision.window == (0, 2) and decision.closest_node == 1 and decision.subgoal == 2  # distance 0 < threshold
+    decision = navigator.step(_level(6))  # outside the window: the best node inside it is node 3
+    assert decision.window == (0, 3) and decision.closest_node == 3 and not decision.reached
+    for level in (6, 8, 9):
+        decision = navigator.step(_level(level))
+    assert decision.closest_node == 9 and decision.subgoal == 9 and decision.reached
+    assert decision.window == (5, 9)  # centred on the previous closest node (7)
