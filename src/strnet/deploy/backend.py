@@ -8,6 +8,7 @@ call over stacked contexts). `OnnxBackend` (onnx_backend.py) has the same method
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 from typing import Any
@@ -43,7 +44,7 @@ def load_policy(checkpoint: str | os.PathLike, config: str | os.PathLike | None 
     declared = values.get("arch", values.get("model_type"))
     if declared is not None and MODEL_TYPES.get(declared) != arch:
         raise ValueError(f"{config_path}: declares model {declared!r} but {where} holds a {arch} checkpoint")
-    names = {f for f in CONFIGS[arch].__dataclass_fields__}
+    names = {f.name for f in dataclasses.fields(CONFIGS[arch])}
     inferred = infer_config(state, arch)
     # Keys the weights settle are left to load_official; the rest come from the YAML.
     chosen = {k: v for k, v in values.items() if k in names and k not in inferred}
