@@ -9,7 +9,8 @@ if [ "$(id -u)" != "0" ]; then SUDO="sudo"; fi
 if command -v apt-get >/dev/null 2>&1; then
   $SUDO apt-get update -qq
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends \
-    libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libglu1-mesa >/dev/null
+    libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libglu1-mesa \
+    python3-rosmaster python3-rospy python3-std-msgs python3-sensor-msgs python3-geometry-msgs python3-nav-msgs >/dev/null
 fi
 
 PY=${PYTHON:-python3}
