@@ -1,0 +1,97 @@
+"""Time of one control step: localise over a 7-node window, then sample 8 trajectories.
+
+For STRNet, NoMaD and ViNT (reference configs, randomly initialised weights: the timing does not
+depend on them), in one run:
+  reference  the reference computation: the stacked context re-encoded for every candidate node
+             (one batched `encode` over 7 x (c+1) frames), then sampling
+  cached     strnet's frame-feature cache: one new frame through the observation trunk, the goal
+             trunk once per candidate, the fusion on shared tokens
+each with PyTorch and with onnxruntime (graphs from `strnet export onnx`). Ratios are against the
+PyTorch reference of the same architecture in the same run.
+
+    .venv/bin/python benchmarks/control_step.py [--archs strnet nomad vint] [--steps 10] [--threads 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import tempfile
+import time
+
+import numpy as np
+
+
+def time_steps(navigator, topomap, frames, steps: int) -> list[float]:
+    navigator.reset(topomap, start_node=3)  # window 0..6: seven candidate nodes (radius 3)
+    for frame in frames[: navigator.backend.context_size]:
+        navigator.step(frame)  # fill the context (not timed)
+    times = []
+    for i in range(steps + 1):
+        frame = frames[(navigator.backend.context_size + i) % len(frames)]
+        start = time.perf_counter()
+        decision = navigator.step(frame)
+        elapsed = time.perf_counter() - start
+        assert decision.ready and len(decision.distances) == 7
+        navigator.closest_node = 3  # keep a full 7-node window on every step
+        if i > 0:  # the first timed step warms up kernels
+            times.append(elapsed)
+    return times
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--archs", nargs="+", default=["strnet", "nomad", "vint"])
+    parser.add_argument("--steps", type=int, default=10)
+    parser.add_argument("--threads", type=int, default=1, help="PyTorch and onnxruntime intra-op threads")
+    parser.add_argument("--no-onnx", action="store_true")
+    args = parser.parse_args()
+
+    import torch
+
+    import strnet
+    from strnet.deploy.backend import TorchBackend
+    from strnet.deploy.navigator import Navigator, NavigatorConfig
+    from strnet.deploy.topomap import Topomap
+
+    torch.set_num_threads(args.threads)
+    rng = np.random.default_rng(0)
+    rows = []
+    for arch in args.archs:
+        torch.manual_seed(0)
+        policy = strnet.build_policy(arch).eval()
+        w, h = policy.config.image_size
+        frames = [rng.integers(0, 256, (h, w, 3), dtype=np.uint8) for _ in range(16)]
+        topomap = Topomap.from_frames([rng.integers(0, 256, (h, w, 3), dtype=np.uint8) for _ in range(10)])
+        backends = [("torch", TorchBackend(policy))]
+        if not args.no_onnx:
+            from strnet.deploy.onnx_backend import OnnxBackend
+            from strnet.deploy.onnx_export import export_onnx
+
+            folder = tempfile.mkdtemp(prefix=f"strnet-onnx-{arch}-")
+            start = time.perf_counter()
+            export_onnx(policy, folder)
+            print(f"{arch}: exported ONNX in {time.perf_counter() - start:.0f} s", flush=True)
+            backends.append(("onnxruntime", OnnxBackend(folder, threads=args.threads)))
+        baseline = None
+        for backend_name, backend in backends:
+            for mode in ("reference", "cached"):
+                config = NavigatorConfig(radius=3, num_samples=8, mode=mode)
+                times = time_steps(Navigator(backend, config, seed=0), topomap, frames, args.steps)
+                median = statistics.median(times) * 1000
+                baseline = median if baseline is None else baseline
+                rows.append((arch, backend_name, mode, median, min(times) * 1000, baseline / median))
+                print(f"{arch:7s} {backend_name:12s} {mode:10s} {median:9.1f} ms", flush=True)
+
+    print()
+    print(f"control step = localise over 7 nodes + sample 8 trajectories; median of {args.steps} steps; "
+          f"{args.threads} thread(s); {platform.processor() or platform.machine()}, torch {torch.__version__}")
+    print(f"{'arch':8s}{'backend':13s}{'mode':11s}{'median ms':>10s}{'min ms':>9s}{'speed-up':>10s}")
+    for arch, backend_name, mode, median, fastest, ratio in rows:
+        print(f"{arch:8s}{backend_name:13s}{mode:11s}{median:10.1f}{fastest:9.1f}{ratio:9.2f}x")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
