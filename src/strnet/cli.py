@@ -17,6 +17,8 @@ COMMAND_MODULES = [
     "strnet.sim.commands",
     "strnet.evaluation.commands",
     "strnet.data.commands",
+    "strnet.training.commands",
+    "strnet.evaluation.eval_commands",
     "strnet.deploy.commands",
     "strnet.quickstart",
 ]

@@ -1,0 +1,165 @@
+"""Offline metrics of a policy on GNM test splits (the reference's evaluation, dataset-level).
+
+For the diffusion policies (STRNet, NoMaD), per test sample:
+
+* `noise_loss_goal`, `noise_loss_nogoal`, `noise_loss_random`: the training noise-prediction MSE with
+  the goal kept (mask none), masked (all) and masked with probability `goal_mask_prob` (random); the
+  same noise and timesteps for the three, averaged over samples with action mask 1;
+* `dist_mse`: squared error of the predicted temporal distance with the goal kept, over all samples;
+* `gc_action_mse`, `uc_action_mse`: squared error of DDPM-sampled waypoints (goal-conditioned /
+  goal-masked) against the label waypoints (x, y), averaged over samples, `num_samples` draws per
+  observation and waypoints, over samples with action mask 1;
+* `gc_waypoint_cos`, `uc_waypoint_cos`: cosine similarity of each predicted and label waypoint vector
+  (averaged over waypoints), and `gc_trajectory_cos`, `uc_trajectory_cos` of the flattened trajectories.
+
+ViNT (no noise predictor, no goal masking): `dist_mse`, `gc_action_mse` (x, y), `gc_waypoint_cos`,
+`gc_trajectory_cos`, `action_loss` (its training action loss over x, y, cos, sin) and, with
+learn_angle, `gc_angle_cos`.
+
+Every value is a mean over the samples it applies to, accumulated as sums over the whole split (the
+reference averages per-batch ratios with a +1e-2 stabiliser, which depends on the batch size);
+`samples` and `action_samples` give the counts. All randomness comes from one seeded generator, so a
+re-run gives the same numbers.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from typing import Any, Iterable, Mapping
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from strnet.models import diffusion
+
+GOAL_MASKS = ("goal", "nogoal", "random")
+# Columns of the printed table, in order; a metric an architecture does not have is shown as "-".
+TABLE_METRICS = (
+    "noise_loss_goal", "noise_loss_nogoal", "noise_loss_random", "dist_mse", "gc_action_mse", "uc_action_mse",
+    "gc_waypoint_cos", "uc_waypoint_cos", "gc_trajectory_cos", "uc_trajectory_cos", "action_loss", "gc_angle_cos",
+    "samples",
+)
+
+
+def batch_to_device(batch: Mapping[str, Any], device: torch.device) -> dict[str, Any]:
+    """Move the tensors of a collated sample dict to `device` (strings stay)."""
+    return {k: v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+
+
+class _Sums:
+    """Running weighted sums: value -> sum(v * w), and the weight sum of each metric's group."""
+
+    def __init__(self) -> None:
+        self.sums: dict[str, float] = defaultdict(float)
+        self.weights: dict[str, float] = defaultdict(float)
+
+    def add(self, name: str, per_sample: torch.Tensor, weight: torch.Tensor) -> None:
+        self.sums[name] += float((per_sample.double() * weight.double()).sum())
+        self.weights[name] += float(weight.double().sum())
+
+    def means(self) -> dict[str, float]:
+        return {k: (self.sums[k] / self.weights[k] if self.weights[k] > 0 else math.nan) for k in self.sums}
+
+
+def _trajectory_metrics(sums: _Sums, prefix: str, pred: torch.Tensor, label: torch.Tensor, mask: torch.Tensor) -> None:
+    """pred (B, S, L, 2) sampled waypoints, label (B, L, 2), mask (B,)."""
+    label = label[:, None].expand_as(pred)
+    sums.add(f"{prefix}_action_mse", ((pred - label) ** 2).mean(dim=(1, 2, 3)), mask)
+    sums.add(f"{prefix}_waypoint_cos", F.cosine_similarity(pred, label, dim=-1).mean(dim=(1, 2)), mask)
+    sums.add(f"{prefix}_trajectory_cos", F.cosine_similarity(pred.flatten(2), label.flatten(2), dim=-1).mean(dim=1), mask)
+
+
+def _diffusion_batch(policy: nn.Module, batch: dict[str, Any], sums: _Sums, generator: torch.Generator,
+                     num_samples: int, goal_mask_prob: float) -> None:
+    obs, goal = batch["obs_image"], batch["goal_image"]
+    b, _, h, w = obs.shape
+    context = policy.config.context_size + 1
+    obs_tokens = policy.encode_observations(obs.reshape(b * context, 3, h, w)).reshape(b, context, -1)
+    goal_tokens = policy.encode_goals(obs[:, -3:], goal)
+    device = obs.device
+    masks = {
+        "goal": torch.zeros(b, device=device),
+        "nogoal": torch.ones(b, device=device),
+        "random": (torch.rand(b, generator=generator) < goal_mask_prob).float().to(device),
+    }
+    conds = {name: policy.fuse(obs_tokens, goal_tokens, mask) for name, mask in masks.items()}
+    action_mask = batch["action_mask"].float()
+    labels = batch["actions"][..., :2].float()
+    clean = diffusion.normalize_deltas(diffusion.waypoints_to_deltas(labels), policy.action_min, policy.action_max)
+    noise = torch.randn(clean.shape, generator=generator).to(device)
+    timesteps = torch.randint(0, policy.noise_scheduler.config.num_train_timesteps, (b,), generator=generator).to(device)
+    noisy = policy.noise_scheduler.add_noise(clean, noise, timesteps)
+    for name, cond in conds.items():
+        pred = policy.predict_noise(noisy, timesteps, cond).float()
+        sums.add(f"noise_loss_{name}", ((pred - noise) ** 2).mean(dim=(1, 2)), action_mask)
+    distance = policy.predict_distance(conds["goal"]).float().squeeze(-1)
+    sums.add("dist_mse", (distance - batch["distance"].float()) ** 2, torch.ones(b, device=device))
+    _trajectory_metrics(sums, "gc", policy.sample_from_cond(conds["goal"], num_samples, generator).float(), labels, action_mask)
+    _trajectory_metrics(sums, "uc", policy.sample_from_cond(conds["nogoal"], num_samples, generator).float(), labels, action_mask)
+
+
+def _regression_batch(policy: nn.Module, batch: dict[str, Any], sums: _Sums) -> None:
+    distance, actions = policy(batch["obs_image"], batch["goal_image"])
+    labels = batch["actions"].float()
+    action_mask = batch["action_mask"].float()
+    b = labels.shape[0]
+    sums.add("dist_mse", (distance.float().squeeze(-1) - batch["distance"].float()) ** 2, torch.ones(b, device=labels.device))
+    sums.add("action_loss", ((actions.float() - labels) ** 2).mean(dim=(1, 2)), action_mask)
+    _trajectory_metrics(sums, "gc", actions[:, None, :, :2].float(), labels[..., :2], action_mask)
+    if labels.shape[-1] == 4:
+        sums.add("gc_angle_cos", F.cosine_similarity(actions[..., 2:].float(), labels[..., 2:], dim=-1).mean(dim=1), action_mask)
+
+
+@torch.no_grad()
+def evaluate(
+    policy: nn.Module,
+    batches: Iterable[Mapping[str, Any]],
+    num_samples: int = 1,
+    seed: int = 0,
+    goal_mask_prob: float = 0.5,
+    max_batches: int | None = None,
+) -> dict[str, float]:
+    """Metrics of `policy` (put in eval mode) over `batches` (collated GNM sample dicts).
+
+    Tensors are moved to the policy's device. Returns {metric: mean, "samples": n, "action_samples": n}.
+    """
+    was_training = policy.training
+    policy.eval()
+    device = next(policy.parameters()).device
+    generator = torch.Generator().manual_seed(int(seed))
+    sums = _Sums()
+    samples = action_samples = 0
+    diffusion_policy = hasattr(policy, "predict_noise")
+    try:
+        for i, batch in enumerate(batches):
+            if max_batches is not None and i >= max_batches:
+                break
+            batch = batch_to_device(batch, device)
+            if diffusion_policy:
+                _diffusion_batch(policy, batch, sums, generator, num_samples, goal_mask_prob)
+            else:
+                _regression_batch(policy, batch, sums)
+            samples += int(batch["action_mask"].shape[0])
+            action_samples += int(batch["action_mask"].sum())
+    finally:
+        policy.train(was_training)
+    if samples == 0:
+        raise ValueError("evaluate: the data yielded no batches")
+    return {**sums.means(), "samples": float(samples), "action_samples": float(action_samples)}
+
+
+def format_table(results: Mapping[str, Mapping[str, float]]) -> str:
+    """{row name: metrics} -> a fixed-width text table with one row per dataset/checkpoint."""
+    columns = [m for m in TABLE_METRICS if any(m in r for r in results.values())]
+    width = max([len(n) for n in results] + [7])
+    header = f"{'':<{width}}  " + "  ".join(f"{c:>17}" for c in columns)
+    lines = [header]
+    for name, metrics in results.items():
+        cells = []
+        for c in columns:
+            value = metrics.get(c)
+            cells.append(f"{'-':>17}" if value is None else (f"{int(value):>17d}" if c == "samples" else f"{value:>17.5g}"))
+        lines.append(f"{name:<{width}}  " + "  ".join(cells))
+    return "\n".join(lines)

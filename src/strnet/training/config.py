@@ -1,0 +1,265 @@
+"""The configuration of a training run (DESIGN.md section 4, "Training recipe"; STYLE.md rule 2).
+
+A run is described by one flat mapping in the layout of the reference training YAMLs
+(`strnetnew.yaml`, `nomad.yaml`, `vint.yaml`), which load unchanged. `RunConfig.from_mapping` routes
+every key to the part that owns it:
+
+* the policy keys (`model_type`, `encoding_size`, `down_dims`, ...) -> `strnet.config.PolicyConfig`;
+* the sampling keys (`context_size`, `image_size`, `distance`, `action`, ...) -> `strnet.data.SamplingConfig`;
+* `datasets:` -> one `strnet.data.DatasetConfig` per entry;
+* the optimisation and logging keys -> `TrainConfig` below.
+
+Reference keys that configure something this trainer does differently are accepted and listed in
+`IGNORED_REFERENCE_KEYS` with the reason; any other unknown key is an error that names it, so a typo
+never silently trains with a default.
+
+`key=value` overrides (the command line) are parsed as YAML values and may address nested keys with
+dots (`datasets.recon.data_folder=/data/recon`).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import yaml
+
+from strnet.config import CONFIGS, MODEL_TYPES, PolicyConfig, policy_config_from_dict, read_yaml
+
+# Reference keys we accept but do not use, with the reason (printed once at the start of a run).
+IGNORED_REFERENCE_KEYS = {
+    "train": "the `strnet train` command always trains",
+    "gpu_ids": "use torchrun --nproc_per_node N (and CUDA_VISIBLE_DEVICES) instead of DataParallel",
+    "cyclic_period": "only for the reference's 'cyclic' scheduler, which is not supported",
+    "plateau_patience": "only for the reference's 'plateau' scheduler, which is not supported",
+    "plateau_factor": "only for the reference's 'plateau' scheduler, which is not supported",
+    "vision_encoder": "the encoder follows model_type",
+    "num_samples": "offline evaluation takes --num-samples",
+    "close_far_threshold": "used by the reference's pairwise evaluation, which is not run",
+    "pairwise_test_freq": "the reference's pairwise evaluation is not run",
+    "wandb_log_freq": "wandb receives the same rows as the CSV log (every print_log_freq steps)",
+    "goal_type": "only image goals are supported",
+    "load_run": "use `strnet train --resume RUN_DIR`",
+}
+# Keys of the data pipeline (strnet.data.SamplingConfig / DatasetConfig); validated there.
+SAMPLING_KEYS = {"context_size", "len_traj_pred", "learn_angle", "image_size", "normalize", "context_type", "distance", "action"}
+# Keys that may change when a run is resumed: they do not change what a training step computes.
+RESUMABLE_OVERRIDES = {
+    "epochs", "max_steps", "print_log_freq", "image_log_freq", "num_images_log", "eval_freq", "eval_fraction",
+    "checkpoint_every", "keep_checkpoints", "num_workers", "use_wandb", "use_tensorboard", "progress_bar",
+}
+OPTIMIZERS = ("adamw", "adam")
+SCHEDULERS = ("cosine", "constant")
+PRECISIONS = ("auto", "fp32", "bf16", "fp16")
+
+
+def _fail(key: str, value: Any, expected: str) -> None:
+    raise ValueError(f"TrainConfig: {key}={value!r} is invalid; expected {expected}")
+
+
+def _number(key: str, value: Any, minimum: float | None = None, maximum: float | None = None) -> float:
+    """A float from a YAML value; PyYAML reads `1e-4` (no dot) as a string, so numeric strings are accepted."""
+    if isinstance(value, str):
+        try:
+            value = float(value)
+        except ValueError:
+            _fail(key, value, "a number")
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        _fail(key, value, "a finite number")
+    if (minimum is not None and value < minimum) or (maximum is not None and value > maximum):
+        _fail(key, value, f"a number in [{minimum}, {maximum}]")
+    return float(value)
+
+
+def _integer(key: str, value: Any, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        _fail(key, value, f"an integer >= {minimum}")
+    return value
+
+
+def _boolean(key: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        _fail(key, value, "true or false")
+    return value
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation, checkpointing and logging of a run. Names are the reference keys where one exists.
+
+    `batch_size` is the global batch: under torchrun each of N processes takes batch_size / N.
+    `goal_mask_prob=None` means the architecture's default (0.5 for the diffusion policies, 0 for ViNT,
+    which cannot mask its goal).
+    """
+
+    batch_size: int = 256
+    epochs: int = 100
+    lr: float = 1e-4
+    optimizer: str = "adamw"
+    weight_decay: float | None = None  # None: the optimiser's torch default (AdamW 0.01), as the reference
+    clipping: bool = False
+    max_norm: float = 1.0
+    scheduler: str = "cosine"
+    warmup: bool = True
+    warmup_epochs: float = 4
+    min_lr: float = 0.0
+    seed: int = 0
+    num_workers: int = 4
+    alpha: float = 1e-4
+    goal_mask_prob: float | None = None
+    print_log_freq: int = 100
+    image_log_freq: int = 1000
+    num_images_log: int = 8
+    eval_freq: int = 1
+    eval_fraction: float = 0.25
+    eval_at_start: bool = False
+    use_wandb: bool = False
+    use_tensorboard: bool = True
+    progress_bar: bool = True
+    project_name: str = "strnet"
+    run_name: str = "run"
+    max_steps: int | None = None
+    checkpoint_every: int = 0
+    keep_checkpoints: int = 2
+    ema: bool = True
+    ema_power: float = 0.75
+    ema_max_decay: float = 0.9999
+    precision: str = "auto"
+    dropout: bool = True
+    sync_batchnorm: bool = False
+
+    def __post_init__(self) -> None:
+        self.batch_size = _integer("batch_size", self.batch_size, 1)
+        self.epochs = _integer("epochs", self.epochs, 1)
+        self.lr = _number("lr", self.lr, minimum=0.0)
+        if self.lr <= 0:
+            _fail("lr", self.lr, "a positive learning rate")
+        if self.optimizer not in OPTIMIZERS:
+            _fail("optimizer", self.optimizer, f"one of {OPTIMIZERS}")
+        if self.weight_decay is not None:
+            self.weight_decay = _number("weight_decay", self.weight_decay, minimum=0.0)
+        self.clipping = _boolean("clipping", self.clipping)
+        self.max_norm = _number("max_norm", self.max_norm, minimum=0.0)
+        if self.clipping and self.max_norm <= 0:
+            _fail("max_norm", self.max_norm, "a positive norm when clipping is true")
+        if self.scheduler not in SCHEDULERS:
+            _fail("scheduler", self.scheduler, f"one of {SCHEDULERS} (the reference's cyclic and plateau are not supported)")
+        self.warmup = _boolean("warmup", self.warmup)
+        self.warmup_epochs = _number("warmup_epochs", self.warmup_epochs, minimum=0.0)
+        self.min_lr = _number("min_lr", self.min_lr, minimum=0.0, maximum=self.lr)
+        self.seed = _integer("seed", self.seed, 0)
+        self.num_workers = _integer("num_workers", self.num_workers, 0)
+        self.alpha = _number("alpha", self.alpha, minimum=0.0, maximum=1.0)
+        if self.goal_mask_prob is not None:
+            self.goal_mask_prob = _number("goal_mask_prob", self.goal_mask_prob, minimum=0.0, maximum=1.0)
+        for key in ("print_log_freq", "image_log_freq", "num_images_log", "eval_freq", "checkpoint_every"):
+            setattr(self, key, _integer(key, getattr(self, key), 0))
+        self.keep_checkpoints = _integer("keep_checkpoints", self.keep_checkpoints, 1)
+        self.eval_fraction = _number("eval_fraction", self.eval_fraction, minimum=0.0, maximum=1.0)
+        for key in ("eval_at_start", "use_wandb", "use_tensorboard", "progress_bar", "ema", "dropout", "sync_batchnorm"):
+            setattr(self, key, _boolean(key, getattr(self, key)))
+        if self.max_steps is not None:
+            self.max_steps = _integer("max_steps", self.max_steps, 1)
+        self.ema_power = _number("ema_power", self.ema_power, minimum=0.0)
+        self.ema_max_decay = _number("ema_max_decay", self.ema_max_decay, minimum=0.0, maximum=1.0)
+        if self.precision not in PRECISIONS:
+            _fail("precision", self.precision, f"one of {PRECISIONS}")
+        for key in ("project_name", "run_name"):
+            if not isinstance(getattr(self, key), str) or not getattr(self, key):
+                _fail(key, getattr(self, key), "a non-empty string")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class RunConfig:
+    """Everything a run needs: the raw mapping (written as config.yaml) and its validated parts."""
+
+    raw: dict[str, Any]
+    train: TrainConfig
+    policy: PolicyConfig
+    sampling: Any  # strnet.data.SamplingConfig
+    datasets: list = field(default_factory=list)  # list[strnet.data.DatasetConfig]
+
+    @property
+    def arch(self) -> str:
+        return self.policy.arch
+
+    @property
+    def goal_mask_prob(self) -> float:
+        if self.train.goal_mask_prob is not None:
+            return self.train.goal_mask_prob
+        return 0.0 if self.arch == "vint" else 0.5
+
+    @classmethod
+    def from_mapping(cls, raw: Mapping[str, Any], source: str = "config") -> "RunConfig":
+        from strnet.data.config import SamplingConfig, datasets_from_training_config
+
+        raw = copy.deepcopy(dict(raw))
+        policy_keys = {f.name for c in CONFIGS.values() for f in dataclasses.fields(c)} | {"model_type", "arch"}
+        train_keys = {f.name for f in dataclasses.fields(TrainConfig)}
+        known = policy_keys | train_keys | SAMPLING_KEYS | set(IGNORED_REFERENCE_KEYS) | {"datasets"}
+        unknown = sorted(set(raw) - known)
+        if unknown:
+            raise ValueError(
+                f"{source}: unknown key(s) {unknown}. Training keys: {sorted(train_keys)}; data keys: "
+                f"{sorted(SAMPLING_KEYS | {'datasets'})}; model keys are those of strnet.config ({sorted(policy_keys)})"
+            )
+        if raw.get("arch", raw.get("model_type")) not in MODEL_TYPES:
+            raise ValueError(f"{source}: model_type={raw.get('model_type')!r} is not one of {sorted(MODEL_TYPES)}")
+        policy = policy_config_from_dict(raw, source)
+        train = TrainConfig(**{k: v for k, v in raw.items() if k in train_keys})
+        sampling = SamplingConfig.from_training_config(raw)
+        for key in ("context_size", "len_traj_pred", "learn_angle"):
+            if getattr(sampling, key) != getattr(policy, key):
+                raise ValueError(f"{source}: {key} differs between the data ({getattr(sampling, key)}) and the model ({getattr(policy, key)})")
+        if tuple(sampling.image_size) != tuple(policy.image_size):
+            raise ValueError(f"{source}: image_size differs between the data ({sampling.image_size}) and the model ({policy.image_size})")
+        datasets = datasets_from_training_config(raw)
+        config = cls(raw=raw, train=train, policy=policy, sampling=sampling, datasets=datasets)
+        if config.arch == "vint" and config.goal_mask_prob > 0:
+            raise ValueError(f"{source}: goal_mask_prob={config.goal_mask_prob} but ViNT cannot mask its goal; set goal_mask_prob: 0")
+        return config
+
+    def ignored_keys(self) -> dict[str, str]:
+        return {k: IGNORED_REFERENCE_KEYS[k] for k in self.raw if k in IGNORED_REFERENCE_KEYS}
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.raw, sort_keys=False)
+
+
+def parse_overrides(items: Sequence[str]) -> list[tuple[list[str], Any]]:
+    """`key=value` strings -> ([key, sub, ...], YAML-parsed value)."""
+    parsed = []
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"override {item!r} is not of the form key=value (nested keys with dots: datasets.recon.train=...)")
+        parsed.append((key.split("."), yaml.safe_load(value) if value != "" else None))
+    return parsed
+
+
+def apply_overrides(raw: Mapping[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    """A copy of `raw` with the `key=value` overrides applied."""
+    out = copy.deepcopy(dict(raw))
+    for path, value in parse_overrides(overrides):
+        node = out
+        for part in path[:-1]:
+            child = node.get(part)
+            if child is None:
+                child = node[part] = {}
+            if not isinstance(child, dict):
+                raise ValueError(f"override {'.'.join(path)}: {part!r} is not a mapping in the config")
+            node = child
+        node[path[-1]] = value
+    return out
+
+
+def load_run_config(path: str | Path, overrides: Sequence[str] = ()) -> RunConfig:
+    """Read a training YAML (ours or a reference one), apply overrides, validate."""
+    return RunConfig.from_mapping(apply_overrides(read_yaml(path), overrides), source=str(path))

@@ -1,0 +1,140 @@
+"""Training objectives, one per policy family, looked up by architecture name (STYLE.md rule 3).
+
+Diffusion policies (STRNet, NoMaD; DESIGN.md section 4, "Training recipe"):
+    goal_mask ~ Bernoulli(goal_mask_prob) per sample; cond = encode(obs, goal, goal_mask)
+    x0 = normalise(deltas(actions)); x_t = add_noise(x0, eps, t) with t ~ U{0..T-1}, eps ~ N(0, I)
+    diffusion = mean_i(||eps_hat_i - eps_i||^2 / (L*2) * action_mask_i) / (mean(action_mask) + 1e-2)
+    distance  = mean_i((d_hat_i - d_i)^2 * (1 - goal_mask_i)) / (mean(1 - goal_mask) + 1e-2)
+    loss = alpha * distance + (1 - alpha) * diffusion
+  Deviation from the reference: its distance term scales the *batch-mean* MSE by the unmasked
+  fraction, so goal-masked samples (for which the distance is meaningless) still train the distance
+  head. We mask per sample, with the same reduction as the action term.
+
+ViNT (regression, the reference `_compute_losses`):
+    distance = mean_i((d_hat_i - d_i)^2)
+    action   = mean_i(MSE(a_hat_i, a_i) * action_mask_i) / (mean(action_mask) + 1e-2)   (x, y, cos, sin)
+    loss = alpha * 1e-2 * distance + (1 - alpha) * action       (the reference's 1e-2 scale)
+
+Global-batch semantics: every random draw (goal mask, timesteps, noise) is made for the whole global
+batch from one generator that is identical on every rank, and each rank takes its rows; the masked
+means divide by the *global* mask mean (all-reduced by the trainer). With DistributedDataParallel
+averaging gradients over ranks, the gradient is then the single-process gradient of the same global
+batch, not an average of per-rank ratios.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any, Callable
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from strnet.models import diffusion
+from strnet.registry import Registry
+
+EPS = 1e-2  # the reference's stabiliser of the masked means
+
+OBJECTIVES: Registry[Callable[..., "Objective"]] = Registry("training objective")
+
+
+def masked_mean(values: torch.Tensor, weights: torch.Tensor, global_weight_mean: torch.Tensor) -> torch.Tensor:
+    """mean(values * weights) / (global mean(weights) + 1e-2) for per-sample values (B,)."""
+    return (values * weights).mean() / (global_weight_mean + EPS)
+
+
+class Objective(ABC):
+    """Interface: per-sample random draws, the weights whose global means the trainer reduces, the loss."""
+
+    def draw(self, generator: torch.Generator, batch_size: int) -> dict[str, torch.Tensor]:
+        """Random numbers for a (global) batch of `batch_size` samples, drawn on the CPU."""
+        return {}
+
+    def weights(self, batch: dict[str, torch.Tensor], draws: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Per-sample weights (B,) of the masked means, by name."""
+        return {}
+
+    @abstractmethod
+    def __call__(self, policy: nn.Module, batch: dict[str, torch.Tensor], draws: dict[str, torch.Tensor],
+                 weight_means: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """-> {"loss": this rank's share of the global loss, other terms (detached)}."""
+
+
+class DiffusionObjective(Objective):
+    def __init__(self, alpha: float, goal_mask_prob: float, num_train_timesteps: int, len_traj_pred: int) -> None:
+        self.alpha = alpha
+        self.goal_mask_prob = goal_mask_prob
+        self.num_train_timesteps = num_train_timesteps
+        self.len_traj_pred = len_traj_pred
+
+    def draw(self, generator: torch.Generator, batch_size: int) -> dict[str, torch.Tensor]:
+        return {
+            "goal_mask": (torch.rand(batch_size, generator=generator) < self.goal_mask_prob).float(),
+            "timesteps": torch.randint(0, self.num_train_timesteps, (batch_size,), generator=generator),
+            "noise": torch.randn(batch_size, self.len_traj_pred, 2, generator=generator),
+        }
+
+    def weights(self, batch, draws):
+        return {"action": batch["action_mask"].float(), "distance": 1.0 - draws["goal_mask"]}
+
+    def __call__(self, policy, batch, draws, weight_means):
+        cond = policy.encode(batch["obs_image"], batch["goal_image"], draws["goal_mask"])
+        deltas = diffusion.waypoints_to_deltas(batch["actions"][..., :2].float())
+        clean = diffusion.normalize_deltas(deltas, policy.action_min, policy.action_max)
+        noisy = policy.noise_scheduler.add_noise(clean, draws["noise"], draws["timesteps"])
+        noise_pred = policy.predict_noise(noisy, draws["timesteps"], cond).float()
+        per_sample = F.mse_loss(noise_pred, draws["noise"], reduction="none").mean(dim=(1, 2))
+        diffusion_loss = masked_mean(per_sample, batch["action_mask"].float(), weight_means["action"])
+        distance_error = (policy.predict_distance(cond).float().squeeze(-1) - batch["distance"].float()) ** 2
+        distance_loss = masked_mean(distance_error, 1.0 - draws["goal_mask"], weight_means["distance"])
+        loss = self.alpha * distance_loss + (1.0 - self.alpha) * diffusion_loss
+        return {"loss": loss, "diffusion_loss": diffusion_loss.detach(), "dist_loss": distance_loss.detach()}
+
+
+class RegressionObjective(Objective):
+    def __init__(self, alpha: float) -> None:
+        self.alpha = alpha
+
+    def weights(self, batch, draws):
+        return {"action": batch["action_mask"].float()}
+
+    def __call__(self, policy, batch, draws, weight_means):
+        distance_pred, action_pred = policy(batch["obs_image"], batch["goal_image"])
+        distance_loss = ((distance_pred.float().squeeze(-1) - batch["distance"].float()) ** 2).mean()
+        per_sample = F.mse_loss(action_pred.float(), batch["actions"].float(), reduction="none").mean(dim=(1, 2))
+        action_loss = masked_mean(per_sample, batch["action_mask"].float(), weight_means["action"])
+        loss = self.alpha * 1e-2 * distance_loss + (1.0 - self.alpha) * action_loss
+        return {"loss": loss, "action_loss": action_loss.detach(), "dist_loss": distance_loss.detach()}
+
+
+def _diffusion(config: Any) -> DiffusionObjective:
+    return DiffusionObjective(
+        alpha=config.train.alpha,
+        goal_mask_prob=config.goal_mask_prob,
+        num_train_timesteps=config.policy.num_diffusion_iters,
+        len_traj_pred=config.policy.len_traj_pred,
+    )
+
+
+OBJECTIVES.register("strnet")(_diffusion)
+OBJECTIVES.register("nomad")(_diffusion)
+OBJECTIVES.register("vint")(lambda config: RegressionObjective(alpha=config.train.alpha))
+
+
+def build_objective(config: Any) -> Objective:
+    """The objective of a `RunConfig`'s architecture."""
+    return OBJECTIVES.build(config.arch, config)
+
+
+class TrainingStep(nn.Module):
+    """The policy and its objective as one module, so DistributedDataParallel sees a `forward`."""
+
+    def __init__(self, policy: nn.Module, objective: Objective) -> None:
+        super().__init__()
+        self.policy = policy
+        self.objective = objective
+
+    def forward(self, batch: dict[str, torch.Tensor], draws: dict[str, torch.Tensor],
+                weight_means: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        return self.objective(self.policy, batch, draws, weight_means)

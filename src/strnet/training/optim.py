@@ -1,0 +1,51 @@
+"""Optimiser and learning-rate schedule (DESIGN.md section 4, "Training recipe").
+
+The schedule is stepped once per optimiser step (not per epoch as in the reference, whose warm-up
+wrapper also stepped twice per epoch): a linear warm-up over `warmup_epochs * steps_per_epoch`
+steps from lr / warmup_steps to lr, then a half cosine from lr to `min_lr` over the remaining steps
+of the run. Per-step stepping makes the schedule independent of the epoch length and resumes
+exactly (the scheduler's state is its step count).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from strnet.training.config import TrainConfig
+
+
+def build_optimizer(model: nn.Module, config: TrainConfig) -> torch.optim.Optimizer:
+    params = [p for p in model.parameters() if p.requires_grad]
+    # The fused kernels (CPU and CUDA) are several times faster than the per-tensor loop and deterministic.
+    fused = all(p.device.type in ("cpu", "cuda") and p.dtype in (torch.float32, torch.float16, torch.bfloat16) for p in params)
+    cls = torch.optim.AdamW if config.optimizer == "adamw" else torch.optim.Adam
+    # weight_decay None: torch's default of the optimiser (AdamW 0.01, Adam 0), which the reference uses.
+    extra = {} if config.weight_decay is None else {"weight_decay": config.weight_decay}
+    return cls(params, lr=config.lr, fused=fused, **extra)
+
+
+def lr_factor(step: int, total_steps: int, warmup_steps: int, scheduler: str, min_ratio: float) -> float:
+    """Multiplier of the base lr for optimiser step `step` (0-based)."""
+    if step < warmup_steps:
+        return (step + 1) / warmup_steps
+    if scheduler == "constant":
+        return 1.0
+    decay_steps = max(1, total_steps - warmup_steps)
+    progress = min(1.0, (step - warmup_steps) / decay_steps)
+    return min_ratio + (1.0 - min_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+def build_scheduler(
+    optimizer: torch.optim.Optimizer, config: TrainConfig, steps_per_epoch: int, total_steps: int
+) -> torch.optim.lr_scheduler.LambdaLR:
+    warmup_steps = int(round(config.warmup_epochs * steps_per_epoch)) if config.warmup else 0
+    warmup_steps = min(warmup_steps, max(0, total_steps - 1))
+    min_ratio = config.min_lr / config.lr
+
+    def factor(step: int) -> float:
+        return lr_factor(step, total_steps, warmup_steps, config.scheduler, min_ratio)
+
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, factor)

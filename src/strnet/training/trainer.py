@@ -1,0 +1,319 @@
+"""The trainer: one loop for every registered policy, from a laptop CPU to many GPUs (STYLE.md rule 11).
+
+Read `train` top to bottom: process group and seeds, data, policy, EMA, optimiser and schedule,
+resume, then the loop (draw -> forward -> backward -> step -> EMA -> log / visualise / checkpoint /
+validate). What differs between architectures lives in `strnet.training.objectives`.
+
+Reproducibility (what makes `--resume` exact, bit for bit on CPU):
+* every per-sample random draw of the objective comes from `draw_generator` (CPU, identical on all
+  ranks, drawn for the global batch), goals from the dataset's (seed, epoch, index) generator, the
+  sample order from the sampler's (seed, epoch) generator, and dropout from the per-rank global RNG;
+  all of them are in the checkpoint, and the sampler restarts mid-epoch at the saved step;
+* the DataLoader gets its own generator, so creating an iterator does not consume the global RNG;
+* validation and visualisation run a separate copy of the policy with the EMA weights and their own
+  generators, so they change nothing the training steps see.
+Autocast (bf16, or fp16 with a GradScaler) is used on CUDA only; CPU runs are float32.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import sys
+import time
+from collections import defaultdict
+from contextlib import nullcontext
+from pathlib import Path
+
+import torch
+from torch import nn
+from torch.utils.data import DataLoader, Subset
+
+from strnet.evaluation.offline import batch_to_device, evaluate
+from strnet.models.official import atomic_write_bytes
+from strnet.models.policy import build_policy_from_config
+from strnet.training import checkpoint as ckpt
+from strnet.training import distributed
+from strnet.training.config import RunConfig
+from strnet.training.ema import EMA
+from strnet.training.loggers import RunLogger
+from strnet.training.objectives import TrainingStep, build_objective
+from strnet.training.optim import build_optimizer, build_scheduler
+from strnet.training.rng import capture_rng_state, restore_rng_state, seed_everything
+from strnet.training.sampler import DistributedEpochSampler
+from strnet.training.visualize import plot_samples
+
+
+def default_run_dir(config: RunConfig) -> Path:
+    return Path("runs") / f"{config.train.run_name}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def autocast_dtype(precision: str, device: torch.device) -> torch.dtype | None:
+    """The autocast dtype for a `precision` setting on `device`; None means float32."""
+    if device.type != "cuda" or precision == "fp32":
+        return None
+    if precision == "auto":
+        return torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
+    return {"bf16": torch.bfloat16, "fp16": torch.float16}[precision]
+
+
+def disable_dropout(model: nn.Module) -> None:
+    """Zero every dropout probability (nn.Dropout, attention dropout, EfficientNet drop-connect)."""
+    for module in model.modules():
+        if isinstance(module, nn.Dropout):
+            module.p = 0.0
+        if isinstance(module, nn.MultiheadAttention):
+            module.dropout = 0.0
+        params = getattr(module, "_global_params", None)
+        if params is not None and hasattr(params, "drop_connect_rate"):
+            module._global_params = params._replace(drop_connect_rate=0.0)
+
+
+def _eval_subset(dataset, fraction: float, seed: int):
+    """A fixed, seeded subset of a test split (the reference's eval_fraction)."""
+    count = max(1, math.ceil(fraction * len(dataset)))
+    order = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(seed))
+    return Subset(dataset, sorted(order[:count].tolist()))
+
+
+def train(
+    config: RunConfig,
+    run_dir: str | Path | None = None,
+    resume: bool = False,
+    device: str | None = None,
+    stop_after: int | None = None,
+) -> Path:
+    """Train (or, with `resume`, continue) a run; returns the run folder.
+
+    `stop_after=N` ends this invocation after N steps with a checkpoint, leaving the run (and its
+    schedule) as planned, e.g. to fit a time-limited job; continue it with `resume=True`.
+    """
+    ctx = distributed.setup(device)
+    try:
+        return _train(config, run_dir, resume, ctx, stop_after)
+    finally:
+        distributed.teardown(ctx)
+
+
+def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: distributed.DistContext, stop_after: int | None) -> Path:
+    from tqdm import tqdm
+
+    from strnet.data.dataset import build_datasets
+
+    tc, device = config.train, ctx.device
+
+    def say(message: str) -> None:
+        if ctx.is_main:
+            tqdm.write(message, file=sys.stderr)
+
+    # ---- run folder (rank 0 decides, everyone agrees)
+    run_dir = Path(ctx.broadcast_object(str(run_dir if run_dir is not None else default_run_dir(config))))
+    if not resume and ckpt.list_checkpoints(run_dir):
+        raise ValueError(f"{run_dir} already holds checkpoints; continue it with --resume {run_dir} or pick another --run-dir")
+    if ctx.is_main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        if not resume:
+            atomic_write_bytes(run_dir / ckpt.CONFIG_FILE, config.to_yaml().encode())
+    for key, reason in config.ignored_keys().items():
+        say(f"note: config key {key!r} is not used ({reason})")
+    dtype = autocast_dtype(tc.precision, device)
+    if tc.precision in ("bf16", "fp16") and dtype is None:
+        say(f"note: precision={tc.precision} applies on CUDA only; this {device.type} run uses float32")
+
+    # ---- data: rank 0 builds the caches first
+    with ctx.main_first():
+        train_set = build_datasets(config.datasets, config.sampling, "train", progress=ctx.is_main)
+        has_test = any(d.test is not None for d in config.datasets)
+        test_sets = build_datasets(config.datasets, config.sampling, "test").datasets if has_test else []
+    weights = [d.dataset.weight for d in train_set.datasets]
+    order_fn = None
+    if len(set(weights)) > 1:
+        order_fn = lambda n, g: torch.tensor(list(train_set.sampler(n, g)), dtype=torch.int64)  # noqa: E731
+    sampler = DistributedEpochSampler(len(train_set), tc.batch_size, ctx.rank, ctx.world_size, tc.seed, order_fn=order_fn)
+    loader = DataLoader(
+        train_set, batch_size=sampler.local_batch_size, sampler=sampler, num_workers=tc.num_workers,
+        pin_memory=device.type == "cuda", generator=torch.Generator().manual_seed(tc.seed),
+    )
+    steps_per_epoch = sampler.steps_per_epoch
+    total_steps = tc.max_steps if tc.max_steps is not None else tc.epochs * steps_per_epoch
+    val_sets = {d.dataset.name: _eval_subset(d, tc.eval_fraction, tc.seed) for d in test_sets} if tc.eval_fraction > 0 else {}
+
+    # ---- policy, EMA, optimiser, schedule
+    seed_everything(tc.seed, ctx.rank)
+    policy = build_policy_from_config(config.policy)
+    if not tc.dropout:
+        disable_dropout(policy)
+    policy.to(device)
+    if tc.sync_batchnorm and ctx.enabled and device.type == "cuda":
+        policy = nn.SyncBatchNorm.convert_sync_batchnorm(policy)
+    objective = build_objective(config)
+    step_module = TrainingStep(policy, objective)
+    if ctx.enabled:
+        # Wrapping broadcasts rank 0's initial weights, so the EMA below starts from them on every rank.
+        model = nn.parallel.DistributedDataParallel(step_module, device_ids=[ctx.local_rank] if device.type == "cuda" else None)
+    else:
+        model = step_module
+    ema = EMA(policy, tc.ema_power, tc.ema_max_decay) if tc.ema else None
+    eval_policy = copy.deepcopy(policy).eval() if ctx.is_main else None
+    optimizer = build_optimizer(policy, tc)
+    scheduler = build_scheduler(optimizer, tc, steps_per_epoch, total_steps)
+    scaler = torch.amp.GradScaler("cuda", enabled=dtype == torch.float16)
+    draw_generator = torch.Generator().manual_seed(tc.seed)
+
+    # ---- resume
+    step = 0
+    if resume:
+        saved = ckpt.load_checkpoint(run_dir)
+        state = saved["state"]
+        sampler_state = state["sampler"]
+        if (sampler_state["dataset_size"], sampler_state["batch_size"]) != (len(train_set), tc.batch_size):
+            raise ValueError(
+                f"{saved['folder']}: written for {sampler_state['dataset_size']} training samples and batch_size="
+                f"{sampler_state['batch_size']}, but the data now has {len(train_set)} and batch_size={tc.batch_size}; "
+                "an exact resume needs the same data and batch size"
+            )
+        policy.load_state_dict(saved["model"])
+        if ema is not None:
+            ema.load_state_dict(saved["ema"] if saved["ema"] is not None else saved["model"], state["ema_updates"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        scaler.load_state_dict(state["scaler"])
+        draw_generator.set_state(state["draw_generator"])
+        if len(state["rng"]) == ctx.world_size:
+            restore_rng_state(state["rng"][ctx.rank])
+        else:
+            say(f"note: the checkpoint was written by {len(state['rng'])} processes, this run has {ctx.world_size}; dropout draws will differ")
+            restore_rng_state(state["rng"][ctx.rank % len(state["rng"])])
+        step = int(state["step"])
+        say(f"resumed {run_dir} at step {step} (epoch {step // steps_per_epoch}) from {saved['folder'].name}")
+
+    stop_step = total_steps if stop_after is None else min(total_steps, step + stop_after)
+    logger = RunLogger(
+        run_dir, ctx.is_main, resume_step=step if resume else None, tensorboard=tc.use_tensorboard,
+        wandb_config={"project_name": tc.project_name, "run_name": tc.run_name, "config": config.raw, "run_id": run_dir.name}
+        if tc.use_wandb else None,
+    )
+
+    def save() -> None:
+        rng_states = ctx.gather_objects(capture_rng_state())  # a collective: every rank calls it
+        if ctx.is_main:
+            state = {
+                "step": step, "epoch": step // steps_per_epoch, "world_size": ctx.world_size,
+                "sampler": {"epoch": step // steps_per_epoch, "start_step": step % steps_per_epoch, "seed": tc.seed,
+                            "dataset_size": len(train_set), "batch_size": tc.batch_size},
+                "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "scaler": scaler.state_dict(),
+                "ema_updates": ema.num_updates if ema is not None else 0,
+                "draw_generator": draw_generator.get_state(), "rng": rng_states,
+            }
+            ckpt.save_checkpoint(
+                run_dir, step, policy.state_dict(), ema.state_dict() if ema is not None else None, state,
+                config.to_yaml(), policy.config.to_dict(), keep=tc.keep_checkpoints,
+            )
+        ctx.barrier()
+
+    def weights_for_eval() -> nn.Module:
+        eval_policy.load_state_dict(ema.state_dict() if ema is not None else policy.state_dict())
+        return eval_policy.eval()
+
+    def validate() -> None:
+        if ctx.is_main and val_sets:
+            net = weights_for_eval()
+            for name, subset in val_sets.items():
+                batches = DataLoader(subset, batch_size=sampler.local_batch_size, num_workers=tc.num_workers)
+                with torch.autocast(device.type, dtype=dtype) if dtype is not None else nullcontext():
+                    metrics = evaluate(net, batches, num_samples=1, seed=tc.seed, goal_mask_prob=config.goal_mask_prob or 0.5)
+                logger.scalars(step, step // steps_per_epoch, f"val/{name}", metrics)
+                say(f"step {step} val/{name}: " + ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if k in ("noise_loss_goal", "dist_mse", "gc_action_mse", "action_loss")))
+        ctx.barrier()
+
+    def visualise(batch: dict) -> None:
+        count = min(tc.num_images_log, batch["obs_image"].shape[0])
+        net = weights_for_eval()
+        obs, goal = batch["obs_image"][:count], batch["goal_image"][:count]
+        with torch.no_grad():
+            cond = net.encode(obs, goal)
+            generator = torch.Generator().manual_seed(tc.seed)
+            pred = net.sample_from_cond(cond, 8 if hasattr(net, "predict_noise") else 1, generator)
+            dist_pred = net.predict_distance(cond).squeeze(-1)
+        path = plot_samples(
+            run_dir / "images" / f"train_{ckpt.checkpoint_name(step)}.png", obs, goal, batch["actions"][:count], pred,
+            batch["distance"][:count], dist_pred, batch["goal_pos"][:count], title=f"{config.arch} step {step}",
+        )
+        logger.image(step, "train/samples", path)
+
+    # ---- the loop
+    bar = tqdm(total=total_steps, initial=step, disable=not (ctx.is_main and tc.progress_bar), dynamic_ncols=True, desc=config.arch)
+    window: dict[str, torch.Tensor] = defaultdict(lambda: torch.zeros((), device=device))
+    window_steps, window_time, data_time = 0, time.perf_counter(), 0.0
+    if tc.eval_at_start and step == 0:
+        validate()
+        window_time = time.perf_counter()
+    interrupted = False
+    try:
+        while step < stop_step:
+            epoch, start = divmod(step, steps_per_epoch)
+            train_set.set_epoch(epoch)
+            sampler.set_epoch(epoch, start)
+            model.train()
+            wait_start = time.perf_counter()
+            for batch in loader:
+                data_time += time.perf_counter() - wait_start
+                batch = batch_to_device(batch, device)
+                # Draw for the global batch (same generator on every rank), keep this rank's rows.
+                draws = {k: v[ctx.rank :: ctx.world_size].to(device) for k, v in objective.draw(draw_generator, tc.batch_size).items()}
+                weights = objective.weights(batch, draws)
+                local_sums = torch.stack([w.sum() for w in weights.values()]) if weights else torch.zeros(0, device=device)
+                weight_means = dict(zip(weights, ctx.all_reduce_sum(local_sums) / tc.batch_size))
+                with torch.autocast(device.type, dtype=dtype) if dtype is not None else nullcontext():
+                    out = model(batch, draws, weight_means)
+                optimizer.zero_grad(set_to_none=True)
+                scaler.scale(out["loss"]).backward()
+                if tc.clipping:
+                    scaler.unscale_(optimizer)
+                    torch.nn.utils.clip_grad_norm_(policy.parameters(), tc.max_norm)
+                scaler.step(optimizer)
+                scaler.update()
+                scheduler.step()
+                if ema is not None:
+                    ema.update(policy)
+                step += 1
+                bar.update(1)
+                for key, value in out.items():
+                    window[key] = window[key] + value.detach().float()
+                window_steps += 1
+
+                last = step >= stop_step
+                if tc.print_log_freq and (step % tc.print_log_freq == 0 or last):
+                    # Each rank's loss is its share of the global loss: the global value is their mean.
+                    names = sorted(window)
+                    totals = ctx.all_reduce_sum(torch.stack([window[k] for k in names])) / (ctx.world_size * window_steps)
+                    elapsed = time.perf_counter() - window_time
+                    row = {k: float(v) for k, v in zip(names, totals)}
+                    row.update(lr=scheduler.get_last_lr()[0], samples_per_s=window_steps * tc.batch_size / elapsed,
+                               data_wait_frac=data_time / elapsed)
+                    logger.scalars(step, step // steps_per_epoch, "train", row)
+                    bar.set_postfix(loss=f"{row['loss']:.4g}", lr=f"{row['lr']:.3g}", samples_s=f"{row['samples_per_s']:.1f}")
+                    window.clear()
+                    window_steps, window_time, data_time = 0, time.perf_counter(), 0.0
+                side_start = time.perf_counter()  # visualising, validating and saving do not count as training time
+                if tc.image_log_freq and step % tc.image_log_freq == 0 and ctx.is_main:
+                    visualise(batch)
+                end_of_epoch = step % steps_per_epoch == 0
+                if tc.eval_freq and ((end_of_epoch and (step // steps_per_epoch) % tc.eval_freq == 0) or last):
+                    validate()
+                if (tc.checkpoint_every and step % tc.checkpoint_every == 0) or end_of_epoch or last:
+                    save()
+                window_time += time.perf_counter() - side_start
+                if last:
+                    break
+                wait_start = time.perf_counter()
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
+    finally:
+        bar.close()
+        if interrupted and not ctx.enabled and step > 0 and not (run_dir / ckpt.CHECKPOINTS_DIR / ckpt.checkpoint_name(step)).exists():
+            save()
+            say(f"interrupted: saved step {step}; continue with --resume {run_dir}")
+        logger.close()
+    return run_dir

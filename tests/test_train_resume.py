@@ -1,0 +1,53 @@
+"""Resume is exact: N steps straight == N/2 steps (stop_after), then `strnet train --resume` (atol 0, CPU).
+
+The run crosses an epoch boundary and resumes mid-epoch with dropout on, so the checkpoint must
+carry the sampler position, the per-sample draw generator, the global RNG (dropout), the optimiser,
+the schedule and the EMA.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from test_train_helpers import run_cli, tiny_config, train_rows, write_tiny_dataset, write_yaml
+
+from strnet.training import checkpoint as ckpt
+from strnet.training.config import RunConfig
+from strnet.training.trainer import train
+
+
+def test_resume_is_exact(tmp_path):
+    # 5 short trajectories: 3 train (15 samples -> 3 steps per epoch at batch 4), 2 test.
+    data = write_tiny_dataset(tmp_path, num_trajectories=5, length=16, train_frac=0.6)
+    steps = 8
+    mapping = tiny_config("nomad", data, max_steps=steps, checkpoint_every=4, keep_checkpoints=3, image_log_freq=4,
+                          num_images_log=2)
+    straight = train(RunConfig.from_mapping(mapping), run_dir=tmp_path / "straight")
+
+    resumed = tmp_path / "resumed"
+    train(RunConfig.from_mapping(mapping), run_dir=resumed, stop_after=steps // 2)
+    run_cli(["train", "--resume", str(resumed)])
+
+    a = ckpt.load_checkpoint(straight)
+    b = ckpt.load_checkpoint(resumed)
+    assert a["folder"].name == b["folder"].name == ckpt.checkpoint_name(steps)
+    for part in ("model", "ema"):
+        assert a[part].keys() == b[part].keys()
+        for key in a[part]:
+            assert torch.equal(a[part][key], b[part][key]), f"{part} {key} differs after resume"
+    assert torch.equal(a["state"]["draw_generator"], b["state"]["draw_generator"])
+    assert a["state"]["ema_updates"] == b["state"]["ema_updates"] == steps
+    # The logged losses agree step by step, and the resumed log has no duplicate rows.
+    assert train_rows(straight) == train_rows(resumed)
+    assert sorted(train_rows(resumed)) == list(range(1, steps + 1))
+    assert (resumed / "images" / f"train_{ckpt.checkpoint_name(8)}.png").is_file()
+
+
+def test_resume_refuses_step_changing_overrides(tmp_path):
+    data = write_tiny_dataset(tmp_path, num_trajectories=5, length=16, train_frac=0.6)
+    run = train(RunConfig.from_mapping(tiny_config("nomad", data, max_steps=1)), run_dir=tmp_path / "run")
+    from strnet.cli import main
+
+    assert main(["train", "--resume", str(run), "lr=0.5"]) == 2
+    # A fresh run refuses a folder that already holds checkpoints.
+    assert main(["train", "-c", str(write_yaml(tmp_path / "c.yaml", tiny_config("nomad", data))), "--run-dir", str(run)]) == 2
