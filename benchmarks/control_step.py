@@ -27,7 +27,7 @@ def time_steps(navigator, topomap, frames, steps: int) -> list[float]:
     navigator.reset(topomap, start_node=3)  # window 0..6: seven candidate nodes (radius 3)
     for frame in frames[: navigator.backend.context_size]:
         navigator.step(frame)  # fill the context (not timed)
-    times = []
+    times, localise = [], []
     for i in range(steps + 1):
         frame = frames[(navigator.backend.context_size + i) % len(frames)]
         start = time.perf_counter()
@@ -37,7 +37,8 @@ def time_steps(navigator, topomap, frames, steps: int) -> list[float]:
         navigator.closest_node = 3  # keep a full 7-node window on every step
         if i > 0:  # the first timed step warms up kernels
             times.append(elapsed)
-    return times
+            localise.append(navigator.last_timings["localise"])
+    return times, localise
 
 
 def main() -> int:
@@ -78,18 +79,19 @@ def main() -> int:
         for backend_name, backend in backends:
             for mode in ("reference", "cached"):
                 config = NavigatorConfig(radius=3, num_samples=8, mode=mode)
-                times = time_steps(Navigator(backend, config, seed=0), topomap, frames, args.steps)
-                median = statistics.median(times) * 1000
-                baseline = median if baseline is None else baseline
-                rows.append((arch, backend_name, mode, median, min(times) * 1000, baseline / median))
-                print(f"{arch:7s} {backend_name:12s} {mode:10s} {median:9.1f} ms", flush=True)
+                times, localise = time_steps(Navigator(backend, config, seed=0), topomap, frames, args.steps)
+                median, local = statistics.median(times) * 1000, statistics.median(localise) * 1000
+                baseline = (median, local) if baseline is None else baseline
+                rows.append((arch, backend_name, mode, median, baseline[0] / median, local, baseline[1] / local))
+                print(f"{arch:7s} {backend_name:12s} {mode:10s} {median:9.1f} ms (localise {local:.1f} ms)", flush=True)
 
     print()
     print(f"control step = localise over 7 nodes + sample 8 trajectories; median of {args.steps} steps; "
           f"{args.threads} thread(s); {platform.processor() or platform.machine()}, torch {torch.__version__}")
-    print(f"{'arch':8s}{'backend':13s}{'mode':11s}{'median ms':>10s}{'min ms':>9s}{'speed-up':>10s}")
-    for arch, backend_name, mode, median, fastest, ratio in rows:
-        print(f"{arch:8s}{backend_name:13s}{mode:11s}{median:10.1f}{fastest:9.1f}{ratio:9.2f}x")
+    print("step = the whole control step; localise = the encoders + distance head over the window (no sampling)")
+    print(f"{'arch':8s}{'backend':13s}{'mode':11s}{'step ms':>9s}{'speed-up':>10s}{'localise ms':>13s}{'speed-up':>10s}")
+    for arch, backend_name, mode, median, ratio, local, local_ratio in rows:
+        print(f"{arch:8s}{backend_name:13s}{mode:11s}{median:9.1f}{ratio:9.2f}x{local:13.1f}{local_ratio:9.2f}x")
     return 0
 
 

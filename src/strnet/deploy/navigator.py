@@ -31,6 +31,7 @@ Reference semantics (visualnav-transformer `deployment/src/navigate.py`, `explor
 from __future__ import annotations
 
 import dataclasses
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -123,6 +124,7 @@ class Navigator:
         self.topomap = None
         self.closest_node = 0
         self.steps = 0
+        self.last_timings: dict[str, float] = {}  # seconds of the last step: "localise", "sample"
         self.reset(None)
 
     # ---------------------------------------------------------------------------------------------
@@ -174,6 +176,7 @@ class Navigator:
                 return Decision(step=step, ready=False, task=self.task, closest_node=self._closest_or_none())
             self.cache.pad_to_capacity()
 
+        started = time.perf_counter()
         if self.task == "explore":
             cond = self._condition(self.goal_frames_for_explore(), masked=True)
             distances, window, subgoal_index, subgoal, reached = None, None, 0, None, False
@@ -190,7 +193,9 @@ class Navigator:
             else:
                 threshold = config.goal_threshold if config.goal_threshold is not None else config.close_threshold
                 reached = bool(distances[0] < threshold)
+        localised = time.perf_counter()
         samples = self.backend.sample(cond[subgoal_index : subgoal_index + 1], config.num_samples, self.generator)
+        self.last_timings = {"localise": localised - started, "sample": time.perf_counter() - localised}
         trajectories = samples * config.robot.metres_per_unit
         return Decision(
             step=step,

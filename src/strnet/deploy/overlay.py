@@ -62,6 +62,12 @@ def draw_overlay(
         for grid in np.arange(0, extent, 0.25 if extent < 2 else 1.0):
             y_px = centre[1] - grid * px_per_m
             pdraw.line([(0, y_px), (PANEL, y_px)], fill=(50, 50, 58))
+        # The camera's horizontal field of view: trajectory parts outside it are not on the left image.
+        reach = extent * px_per_m
+        for side in (-1, 1):
+            half = np.arctan2(camera.cx if side < 0 else (camera.image_size or (2 * camera.cx,))[0] - camera.cx, camera.fx)
+            end = (centre[0] + side * reach * np.sin(half), centre[1] - reach * np.cos(half))
+            pdraw.line([centre, end], fill=(90, 90, 110), width=1)
         for i in range(trajectories.shape[0] - 1, -1, -1):
             pts = np.concatenate([[[0.0, 0.0]], trajectories[i]])
             xy = np.stack([centre[0] - pts[:, 1] * px_per_m, centre[1] - pts[:, 0] * px_per_m], axis=1)

@@ -8,6 +8,7 @@ overlays and `decisions.jsonl`, one Decision per line.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import re
@@ -88,20 +89,19 @@ def run_replay(
     navigator.reset(goal)
     overlays: list[np.ndarray] = []
     decisions_path = out_dir / "decisions.jsonl"
-    count = reached_at = 0
     reached_at = None
+    goal_image = None
+    if goal is not None and not isinstance(goal, Topomap):
+        from strnet.deploy.observation import to_rgb_array
+
+        goal_image = to_rgb_array(goal, "goal image")
     with decisions_path.open("w") as log:
-        for count, frame in enumerate(iter_frames(source, image_topic, navigator.config.robot.frame_rate)):
-            if max_frames is not None and count >= max_frames:
-                count -= 1
-                break
+        for frame in itertools.islice(iter_frames(source, image_topic, navigator.config.robot.frame_rate), max_frames):
             decision = navigator.step(frame)
             log.write(json.dumps(decision.to_dict()) + "\n")
-            subgoal = goal.images[decision.subgoal] if isinstance(goal, Topomap) and decision.subgoal is not None else None
-            if subgoal is None and goal is not None and not isinstance(goal, Topomap):
-                from strnet.deploy.observation import to_rgb_array
-
-                subgoal = to_rgb_array(goal, "goal image")
+            subgoal = goal_image
+            if isinstance(goal, Topomap) and decision.subgoal is not None:
+                subgoal = goal.images[decision.subgoal]
             overlay = draw_overlay(frame, decision, camera, subgoal)
             Image.fromarray(overlay).save(frames_dir / f"{decision.step:05d}.png")
             overlays.append(overlay)
