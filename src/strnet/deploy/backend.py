@@ -24,14 +24,16 @@ def load_policy(checkpoint: str | os.PathLike, config: str | os.PathLike | None 
     checkpoint; `overrides` win over both.
     """
     from strnet.config import read_yaml
-    from strnet.models.official import load_official, read_state_dict, detect_arch, infer_config
+    from strnet.models.official import EXTENSION_KEYS, detect_arch, infer_config, load_official, read_state_dict
     from strnet.config import CONFIGS, MODEL_TYPES
 
     checkpoint = Path(checkpoint)
     if checkpoint.is_dir():
-        candidates = sorted(p for p in checkpoint.iterdir() if p.suffix in (".pth", ".pt", ".safetensors"))
+        # A training checkpoint folder (strnet.training): the EMA weights when present, as deployed.
+        preferred = [checkpoint / name for name in ("ema.safetensors", "model.safetensors") if (checkpoint / name).is_file()]
+        candidates = preferred[:1] or sorted(p for p in checkpoint.iterdir() if p.suffix in (".pth", ".pt", ".safetensors"))
         if len(candidates) != 1:
-            raise FileNotFoundError(f"{checkpoint}: expected one .pth/.pt/.safetensors checkpoint inside, found {len(candidates)}")
+            raise FileNotFoundError(f"{checkpoint}: expected ema.safetensors, model.safetensors or one .pth/.safetensors file, found {len(candidates)}")
         checkpoint = candidates[0]
     config_path = Path(config) if config is not None else checkpoint.parent / "config.yaml"
     values: dict[str, Any] = {}
@@ -49,7 +51,13 @@ def load_policy(checkpoint: str | os.PathLike, config: str | os.PathLike | None 
     # Keys the weights settle are left to load_official; the rest come from the YAML.
     chosen = {k: v for k, v in values.items() if k in names and k not in inferred}
     chosen.update(overrides)
-    return load_official(state, arch=arch, trust_pickle=trust_pickle, **chosen)
+    # Our extension keys (STRNet's learned null goal token) are not in the official layout: load the
+    # rest the official way, then put them back, so exploration keeps the trained token.
+    extensions = {k: state.pop(k) for k in EXTENSION_KEYS if k in state}
+    policy = load_official(state, arch=arch, trust_pickle=trust_pickle, **chosen)
+    if extensions:
+        policy.load_state_dict(extensions, strict=False)
+    return policy
 
 
 class TorchBackend:
