@@ -114,3 +114,14 @@ def test_reference_localisation_semantics():
         decision = navigator.step(_level(level))
     assert decision.closest_node == 9 and decision.subgoal == 9 and decision.reached
     assert decision.window == (5, 9)  # centred on the previous closest node (7)
+
+
+def test_subgoal_hook_perturbs_the_subgoal():
+    topomap = Topomap.from_frames([_level(i) for i in range(10)])
+    navigator = Navigator(LineBackend(), NavigatorConfig(radius=2, close_threshold=0.0), subgoal_hook=lambda index, size: size - 1)
+    navigator.reset(topomap, start_node=4)
+    decision = navigator.step(_level(4))
+    assert decision.closest_node == 4 and decision.subgoal == 6  # the hook picked the window's last node
+    navigator.subgoal_hook = lambda index, size: size
+    with pytest.raises(ValueError, match="outside the window"):
+        navigator.step(_level(4))

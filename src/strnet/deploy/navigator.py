@@ -109,8 +109,11 @@ class Decision:
 class Navigator:
     """Stateful goal-image navigation / exploration over a backend (TorchBackend or OnnxBackend)."""
 
-    def __init__(self, backend, config: NavigatorConfig | None = None, seed: int | None = 0) -> None:
+    def __init__(self, backend, config: NavigatorConfig | None = None, seed: int | None = 0, subgoal_hook=None) -> None:
+        """`subgoal_hook(window_index, window_size) -> window_index` may perturb the chosen subgoal
+        (the benchmark's noisy-subgoal task); it sees the index within the window and must return one."""
         self.backend = backend
+        self.subgoal_hook = subgoal_hook
         self.config = config or NavigatorConfig()
         if self.config.waypoint_index >= backend.len_traj_pred:
             raise ValueError(
@@ -186,6 +189,10 @@ class Navigator:
             distances = self.backend.predict_distance(cond)
             best = int(np.argmin(distances))
             subgoal_index = min(best + int(distances[best] < config.close_threshold), len(distances) - 1)
+            if self.subgoal_hook is not None:
+                subgoal_index = int(self.subgoal_hook(subgoal_index, len(distances)))
+                if not 0 <= subgoal_index < len(distances):
+                    raise ValueError(f"subgoal_hook returned {subgoal_index}, outside the window of {len(distances)} nodes")
             self.closest_node = start + best
             window, subgoal = (start, end), start + subgoal_index
             if self.task == "topomap":
