@@ -49,7 +49,7 @@ IGNORED_REFERENCE_KEYS = {
 SAMPLING_KEYS = {"context_size", "len_traj_pred", "learn_angle", "image_size", "normalize", "context_type", "distance", "action"}
 # Keys that may change when a run is resumed: they do not change what a training step computes.
 RESUMABLE_OVERRIDES = {
-    "epochs", "max_steps", "print_log_freq", "image_log_freq", "num_images_log", "eval_freq", "eval_fraction",
+    "epochs", "max_steps", "max_minutes", "print_log_freq", "image_log_freq", "num_images_log", "eval_freq", "eval_fraction",
     "checkpoint_every", "keep_checkpoints", "num_workers", "use_wandb", "use_tensorboard", "progress_bar",
 }
 OPTIMIZERS = ("adamw", "adam")
@@ -93,7 +93,9 @@ class TrainConfig:
 
     `batch_size` is the global batch: under torchrun each of N processes takes batch_size / N.
     `goal_mask_prob=None` means the architecture's default (0.5 for the diffusion policies, 0 for ViNT,
-    which cannot mask its goal).
+    which cannot mask its goal). The run and its schedule span `max_steps` steps when given, else
+    `epochs` epochs; `max_minutes` ends an invocation early (with a checkpoint) when its wall-clock
+    budget is spent, without changing the schedule.
     """
 
     batch_size: int = 256
@@ -123,6 +125,7 @@ class TrainConfig:
     project_name: str = "strnet"
     run_name: str = "run"
     max_steps: int | None = None
+    max_minutes: float | None = None
     checkpoint_every: int = 0
     keep_checkpoints: int = 2
     ema: bool = True
@@ -164,6 +167,8 @@ class TrainConfig:
             setattr(self, key, _boolean(key, getattr(self, key)))
         if self.max_steps is not None:
             self.max_steps = _integer("max_steps", self.max_steps, 1)
+        if self.max_minutes is not None:
+            self.max_minutes = _number("max_minutes", self.max_minutes, minimum=0.0)
         self.ema_power = _number("ema_power", self.ema_power, minimum=0.0)
         self.ema_max_decay = _number("ema_max_decay", self.ema_max_decay, minimum=0.0, maximum=1.0)
         if self.precision not in PRECISIONS:

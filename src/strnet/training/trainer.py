@@ -245,6 +245,7 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
     bar = tqdm(total=total_steps, initial=step, disable=not (ctx.is_main and tc.progress_bar), dynamic_ncols=True, desc=config.arch)
     window: dict[str, torch.Tensor] = defaultdict(lambda: torch.zeros((), device=device))
     window_steps, window_time, data_time = 0, time.perf_counter(), 0.0
+    deadline = time.monotonic() + 60.0 * tc.max_minutes if tc.max_minutes is not None else None
     if tc.eval_at_start and step == 0:
         validate()
         window_time = time.perf_counter()
@@ -282,6 +283,9 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
                     window[key] = window[key] + value.detach().float()
                 window_steps += 1
 
+                # max_minutes: every rank stops at the same step when any one of them is out of time.
+                if deadline is not None and bool(ctx.all_reduce_sum(torch.tensor([float(time.monotonic() > deadline)])) > 0):
+                    stop_step = step
                 last = step >= stop_step
                 if tc.print_log_freq and (step % tc.print_log_freq == 0 or last):
                     # Each rank's loss is its share of the global loss: the global value is their mean.
