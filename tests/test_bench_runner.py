@@ -1,5 +1,6 @@
 """Closed-loop runner: expert success, seeded determinism, the bench CLI and the policy adapter."""
 
+import dataclasses
 import json
 import math
 
@@ -9,7 +10,8 @@ import torch
 
 from strnet.cli import main
 from strnet.evaluation.agents import ExpertAgent, RandomAgent, SubgoalNoise
-from strnet.evaluation.policy_agent import PolicyAgent, pd_command, preprocess_frame
+import strnet
+from strnet.evaluation.policy_agent import NavigationConfig, PolicyAgent
 from strnet.evaluation.runner import run_episode
 from strnet.evaluation.tasks import TASKS, build_task, make_episode
 from strnet.sim.env import NavSim, SimConfig
@@ -57,42 +59,21 @@ def test_subgoal_noise():
     assert SubgoalNoise(1.0, 2, np.random.default_rng(0))(9, 10) in {7, 8, 9}
 
 
-def test_pd_command_and_preprocess():
-    v, w = pd_command(np.array([0.05, 0.05]), frame_rate=4.0, max_v=0.5, max_w=1.0)
-    assert v == pytest.approx(0.2) and w == pytest.approx(1.0)  # atan(1) * 4 = pi clipped to max_w
-    assert pd_command(np.array([0.0, 0.1]), 4.0, 0.5, 1.0) == (0.0, 1.0)
-    assert pd_command(np.array([-0.1, 0.0]), 4.0, 0.5, 1.0) == (0.0, 0.0)
-    x = preprocess_frame(np.full((96, 96, 3), 128, np.uint8), (96, 96))
-    assert x.shape == (3, 96, 96) and x.dtype == np.float32
-    assert x[0].mean() == pytest.approx((128 / 255 - 0.485) / 0.229, abs=1e-2)
-
-
-class _DrivingDoublePolicy(torch.nn.Module):
-    """A test double with the public policy API: goals are ranked by pixel difference, actions go straight."""
-
-    class config:
-        context_size = 2
-        image_size = (32, 24)
-
-    def encode(self, obs_img, goal_img, goal_mask=None):
-        assert obs_img.shape[1] == 3 * (self.config.context_size + 1) and obs_img.shape[2:] == (24, 32)
-        return (obs_img[:, -3:] - goal_img).abs().mean(dim=(1, 2, 3))[:, None]
-
-    def predict_distance(self, cond):
-        return cond * 10
-
-    def sample_actions(self, obs_img, goal_img, num_samples=8, goal_mask=None, generator=None):
-        steps = torch.arange(1, 9, dtype=torch.float32)
-        return torch.stack([steps, torch.zeros(8)], -1).expand(obs_img.shape[0], num_samples, 8, 2)
-
-
 def test_policy_agent_runs_the_navigation_loop(sim):
-    spec = build_task("basic", "indoor")
-    agent = PolicyAgent(_DrivingDoublePolicy())
-    record = run_episode(sim, agent, make_episode(spec, 0, sim.config))
-    assert record["steps"] >= 1 and record["path_length"] > 0
-    assert agent.last_waypoints.shape == (8, 2)
-    assert record["failure"] in (None, "timeout", "stuck", "missed_goal")
+    """A real (untrained, small) STRNet through the deployment Navigator in the closed loop."""
+    torch.manual_seed(0)
+    policy = strnet.build_policy("strnet", image_size=[32, 32], context_size=2)
+    spec = build_task("noisy_subgoal", "indoor")
+    # An untrained policy rarely arrives; a short time limit keeps the test fast.
+    episode = dataclasses.replace(make_episode(spec, 0, sim.config), max_steps=15)
+    agent = PolicyAgent(policy, NavigationConfig(num_samples=2))
+    record = run_episode(sim, agent, episode)
+    assert record["steps"] >= 1
+    assert agent.last_waypoints.shape == (policy.config.len_traj_pred, 2)
+    assert record["failure"] in (None, "timeout", "stuck", "missed_goal", "collision")
+    # The same seed gives the same episode (the Navigator's sampler is seeded by the episode seed).
+    again = run_episode(sim, PolicyAgent(policy, NavigationConfig(num_samples=2)), episode)
+    assert again["steps"] == record["steps"] and again["path_length"] == record["path_length"]
 
 
 def test_bench_cli_writes_report(tmp_path):

@@ -118,10 +118,17 @@ def test_reference_localisation_semantics():
 
 def test_subgoal_hook_perturbs_the_subgoal():
     topomap = Topomap.from_frames([_level(i) for i in range(10)])
-    navigator = Navigator(LineBackend(), NavigatorConfig(radius=2, close_threshold=0.0), subgoal_hook=lambda index, size: size - 1)
+    seen = []
+
+    def last_node(node, num_nodes):
+        seen.append((node, num_nodes))
+        return num_nodes - 1
+
+    navigator = Navigator(LineBackend(), NavigatorConfig(radius=2, close_threshold=0.0), subgoal_hook=last_node)
     navigator.reset(topomap, start_node=4)
     decision = navigator.step(_level(4))
-    assert decision.closest_node == 4 and decision.subgoal == 6  # the hook picked the window's last node
-    navigator.subgoal_hook = lambda index, size: size
-    with pytest.raises(ValueError, match="outside the window"):
-        navigator.step(_level(4))
+    # The hook sees the chosen node (4) and the map size; its node 9 is clipped to the window 2..6.
+    assert seen == [(4, 10)]
+    assert decision.closest_node == 4 and decision.subgoal == 6
+    navigator.subgoal_hook = lambda node, num_nodes: node - 1
+    assert navigator.step(_level(4)).subgoal == 3

@@ -110,8 +110,9 @@ class Navigator:
     """Stateful goal-image navigation / exploration over a backend (TorchBackend or OnnxBackend)."""
 
     def __init__(self, backend, config: NavigatorConfig | None = None, seed: int | None = 0, subgoal_hook=None) -> None:
-        """`subgoal_hook(window_index, window_size) -> window_index` may perturb the chosen subgoal
-        (the benchmark's noisy-subgoal task); it sees the index within the window and must return one."""
+        """`subgoal_hook(node, num_nodes) -> node` may perturb the chosen subgoal node of a topomap
+        (the benchmark's noisy-subgoal task); a node outside the localisation window is clipped to it,
+        since conditions exist only for the window's nodes."""
         self.backend = backend
         self.subgoal_hook = subgoal_hook
         self.config = config or NavigatorConfig()
@@ -189,10 +190,9 @@ class Navigator:
             distances = self.backend.predict_distance(cond)
             best = int(np.argmin(distances))
             subgoal_index = min(best + int(distances[best] < config.close_threshold), len(distances) - 1)
-            if self.subgoal_hook is not None:
-                subgoal_index = int(self.subgoal_hook(subgoal_index, len(distances)))
-                if not 0 <= subgoal_index < len(distances):
-                    raise ValueError(f"subgoal_hook returned {subgoal_index}, outside the window of {len(distances)} nodes")
+            if self.subgoal_hook is not None and self.task == "topomap":
+                node = int(self.subgoal_hook(start + subgoal_index, len(self.goal_frames)))
+                subgoal_index = min(max(node - start, 0), end - start)
             self.closest_node = start + best
             window, subgoal = (start, end), start + subgoal_index
             if self.task == "topomap":

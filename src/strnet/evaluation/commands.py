@@ -20,6 +20,8 @@ def register(subparsers) -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--num-samples", type=int, default=8, help="action samples per step (policy agents)")
     p.add_argument("--plots", type=int, default=6, help="episodes plotted per task and environment (0: none)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch CPU threads for a policy (1 avoids contention with the software renderer's threads)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
 
@@ -45,6 +47,11 @@ def run(args) -> int:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
     names = TASKS.names() if args.task == ["all"] else args.task
     tasks = [build_task(name, env, episodes=args.episodes) for name in names for env in args.env]
+    if args.threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {args.threads}")
+    import torch
+
+    torch.set_num_threads(args.threads)
     agent, label = build_agent(args.policy, args.arch, args.device, args.num_samples)
     sim = NavSim(SimConfig(image_size=tuple(args.image_size)), render=True)
     out = Path(args.out)
