@@ -12,7 +12,8 @@ Reproducibility (what makes `--resume` exact, bit for bit on CPU):
 * the DataLoader gets its own generator, so creating an iterator does not consume the global RNG;
 * validation and visualisation run a separate copy of the policy with the EMA weights and their own
   generators, so they change nothing the training steps see.
-Autocast (bf16, or fp16 with a GradScaler) is used on CUDA only; CPU runs are float32.
+Autocast (bf16, or fp16 with a GradScaler) is used on CUDA only; CPU runs are float32 with denormals
+flushed to zero.
 """
 
 from __future__ import annotations
@@ -101,6 +102,10 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
     from strnet.data.dataset import build_datasets
 
     tc, device = config.train, ctx.device
+    if device.type == "cpu":
+        # The EfficientNet trunks produce denormal floats; x86 kernels run ~10x slower on them (measured
+        # in benchmarks/train_throughput.py). Flushing them to zero changes nothing a loss can see.
+        torch.set_flush_denormal(True)
 
     def say(message: str) -> None:
         if ctx.is_main:
