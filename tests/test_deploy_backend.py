@@ -12,19 +12,22 @@ from strnet.deploy.backend import load_policy
 from test_deploy_support import one_thread, save_checkpoint, tiny_policy  # noqa: F401 (autouse fixture)
 
 
-def test_training_folder_keeps_every_weight(tmp_path):
-    from safetensors.torch import save_file
+def test_training_run_folder_keeps_every_weight(tmp_path):
+    from strnet.training.checkpoint import save_checkpoint as save_training_checkpoint
 
     policy = copy.deepcopy(tiny_policy("strnet"))
     with torch.no_grad():
-        policy.vision_encoder.goal_null_token.add_(1.0)  # our extension key must survive the official loader
-    save_file({k: v.contiguous() for k, v in policy.state_dict().items()}, str(tmp_path / "model.safetensors"))
-    config = {k: v for k, v in policy.config.to_dict().items() if k != "arch"}
-    (tmp_path / "config.yaml").write_text(yaml.safe_dump({"model_type": "strnet", **config, "lr": 1e-4}))
-    loaded = load_policy(tmp_path)
-    assert loaded.config.image_size == (32, 32)
-    for key, value in policy.state_dict().items():
-        assert torch.equal(loaded.state_dict()[key], value), key
+        policy.vision_encoder.goal_null_token.add_(1.0)  # our extension key must survive loading
+    weights = {k: v.contiguous() for k, v in policy.state_dict().items()}
+    ema = {k: v + 1 if v.is_floating_point() else v for k, v in weights.items()}
+    save_training_checkpoint(tmp_path, 3, weights, ema, {"step": 3}, "model_type: strnet\n", policy.config.to_dict())
+    for spec in (tmp_path, tmp_path / "checkpoints" / "step_000000003", tmp_path / "checkpoints" / "step_000000003" / "ema.safetensors"):
+        loaded = load_policy(spec)
+        assert loaded.config.image_size == (32, 32)
+        for key, value in ema.items():
+            assert torch.equal(loaded.state_dict()[key], value), key  # the EMA weights, as deployed
+    with pytest.raises(ValueError, match="cannot be overridden"):
+        load_policy(tmp_path, context_size=1)
 
 
 def test_reference_file_with_config_and_mismatch(tmp_path):

@@ -28,12 +28,18 @@ def load_policy(checkpoint: str | os.PathLike, config: str | os.PathLike | None 
     from strnet.config import CONFIGS, MODEL_TYPES
 
     checkpoint = Path(checkpoint)
+    if _is_training_output(checkpoint):
+        # A strnet run folder (its latest checkpoint), checkpoint folder or weights file: EMA weights,
+        # with the policy config stored in the checkpoint itself.
+        from strnet.training.export import load_trained_policy
+
+        if config is not None or overrides:
+            raise ValueError(f"{checkpoint} is a strnet training checkpoint; its config is stored with it and cannot be overridden")
+        return load_trained_policy(checkpoint)[0]
     if checkpoint.is_dir():
-        # A training checkpoint folder (strnet.training): the EMA weights when present, as deployed.
-        preferred = [checkpoint / name for name in ("ema.safetensors", "model.safetensors") if (checkpoint / name).is_file()]
-        candidates = preferred[:1] or sorted(p for p in checkpoint.iterdir() if p.suffix in (".pth", ".pt", ".safetensors"))
+        candidates = sorted(p for p in checkpoint.iterdir() if p.suffix in (".pth", ".pt", ".safetensors"))
         if len(candidates) != 1:
-            raise FileNotFoundError(f"{checkpoint}: expected ema.safetensors, model.safetensors or one .pth/.safetensors file, found {len(candidates)}")
+            raise FileNotFoundError(f"{checkpoint}: expected a strnet run/checkpoint folder or one .pth/.safetensors file, found {len(candidates)}")
         checkpoint = candidates[0]
     config_path = Path(config) if config is not None else checkpoint.parent / "config.yaml"
     values: dict[str, Any] = {}
@@ -58,6 +64,18 @@ def load_policy(checkpoint: str | os.PathLike, config: str | os.PathLike | None 
     if extensions:
         policy.load_state_dict(extensions, strict=False)
     return policy
+
+
+def _is_training_output(path: Path) -> bool:
+    """A run folder, a checkpoint folder or a weights file written by `strnet train`."""
+    if path.is_dir():
+        return (path / "checkpoints").is_dir() or (path / "model.safetensors").is_file()
+    if path.suffix == ".safetensors" and path.is_file():
+        from safetensors import safe_open
+
+        with safe_open(str(path), framework="pt") as handle:
+            return "policy_config" in (handle.metadata() or {})
+    return False
 
 
 class TorchBackend:
