@@ -1,4 +1,4 @@
-"""Resume is exact: N steps straight == N/2 steps (stop_after), then `strnet train --resume` (atol 0, CPU).
+"""Resume is exact: N steps straight == N/2 steps (--stop-after), then `strnet train --resume` (atol 0, CPU).
 
 The run crosses an epoch boundary and resumes mid-epoch with dropout on, so the checkpoint must
 carry the sampler position, the per-sample draw generator, the global RNG (dropout), the optimiser,
@@ -20,12 +20,14 @@ def test_resume_is_exact(tmp_path):
     # 5 short trajectories: 3 train (15 samples -> 3 steps per epoch at batch 4), 2 test.
     data = write_tiny_dataset(tmp_path, num_trajectories=5, length=16, train_frac=0.6)
     steps = 8
-    mapping = tiny_config("nomad", data, max_steps=steps, checkpoint_every=4, keep_checkpoints=3, image_log_freq=4,
-                          num_images_log=2)
-    straight = train(RunConfig.from_mapping(mapping), run_dir=tmp_path / "straight")
-
-    resumed = tmp_path / "resumed"
-    train(RunConfig.from_mapping(mapping), run_dir=resumed, stop_after=steps // 2)
+    config = write_yaml(tmp_path / "nomad.yaml", tiny_config(
+        "nomad", data, max_steps=steps, checkpoint_every=4, keep_checkpoints=3, image_log_freq=4, num_images_log=2))
+    # Every run is a fresh `strnet train` process: CPU float results depend on the thread setup
+    # (denormal flushing is per thread), which is the same for processes started the same way.
+    straight, resumed = tmp_path / "straight", tmp_path / "resumed"
+    run_cli(["train", "-c", str(config), "--run-dir", str(straight)])
+    run_cli(["train", "-c", str(config), "--run-dir", str(resumed), "--stop-after", str(steps // 2)])
+    assert ckpt.load_checkpoint(resumed)["state"]["step"] == steps // 2
     run_cli(["train", "--resume", str(resumed)])
 
     a = ckpt.load_checkpoint(straight)

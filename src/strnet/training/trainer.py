@@ -4,7 +4,8 @@ Read `train` top to bottom: process group and seeds, data, policy, EMA, optimise
 resume, then the loop (draw -> forward -> backward -> step -> EMA -> log / visualise / checkpoint /
 validate). What differs between architectures lives in `strnet.training.objectives`.
 
-Reproducibility (what makes `--resume` exact, bit for bit on CPU):
+Reproducibility (what makes `--resume` exact, bit for bit on CPU, between processes started the same
+way; CPU float results also depend on the thread setup, e.g. denormal flushing is per thread):
 * every per-sample random draw of the objective comes from `draw_generator` (CPU, identical on all
   ranks, drawn for the global batch), goals from the dataset's (seed, epoch, index) generator, the
   sample order from the sampler's (seed, epoch) generator, and dropout from the per-rank global RNG;
