@@ -5,8 +5,10 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import pytest
-import torch
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # see strnet/cli.py; must precede importing torch
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
 
 # One intra-op thread: the suite's models are small, and the simulator's software renderer (Mesa
 # llvmpipe) runs threads of its own; two OpenMP threads on two cores shared with it made single-frame

@@ -9,7 +9,14 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+
+# OpenMP threads that spin while they wait turn a CPU shared with anything else (a DataLoader
+# worker, the simulator's software renderer, another job) into 10-20x slower training steps (measured
+# on 2 cores: 1.0 s vs 30-40 s per STRNet step). Passive waiting costs little when the CPU is idle.
+# Set before torch is imported; an explicit OMP_WAIT_POLICY wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 # Modules that define `register(subparsers)`; each adds one or more sub-commands.
 COMMAND_MODULES = [

@@ -36,12 +36,14 @@ class QuickstartBudget:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if self.scenes < 2 or self.episodes < 1 or self.train_minutes <= 0 or self.batch_size < 2:
-            raise ValueError(f"quickstart budget needs scenes >= 2, episodes >= 1, train_minutes > 0, batch_size >= 2; got {self}")
+        if self.scenes < 4 or self.episodes < 1 or self.train_minutes <= 0 or self.batch_size < 2:
+            raise ValueError(f"quickstart budget needs scenes >= 4 (two test trajectories for negatives), episodes >= 1, train_minutes > 0, batch_size >= 2; got {self}")
 
 
 def training_config(arch: str, data_dir: Path, budget: QuickstartBudget) -> dict:
-    """A small training run in the reference YAML layout."""
+    """A small training run in the reference YAML layout, on the generated dataset."""
+    data_config = yaml.safe_load((data_dir / "data_config.yaml").read_text())
+    spacing = float(data_config[DATASET]["metric_waypoint_spacing"])
     return {
         "project_name": "strnet-quickstart",
         "run_name": f"quickstart-{arch}",
@@ -56,7 +58,7 @@ def training_config(arch: str, data_dir: Path, budget: QuickstartBudget) -> dict
         "scheduler": "cosine",
         "warmup": True,
         "warmup_epochs": 1,
-        "num_workers": 1,
+        "num_workers": 0,  # a worker process would compete with the two training threads on a laptop CPU
         "context_size": 3,
         "len_traj_pred": 8,
         "image_size": list(budget.image_size),
@@ -75,6 +77,7 @@ def training_config(arch: str, data_dir: Path, budget: QuickstartBudget) -> dict
                 "end_slack": 0,
                 "goals_per_obs": 1,
                 "negative_mining": True,
+                "metric_waypoint_spacing": spacing,
             }
         },
     }
@@ -108,7 +111,7 @@ def run_quickstart(out: Path, budget: QuickstartBudget) -> Path:
     timings["generate"] = _run(
         "generate",
         ["sim", "generate", "--out", str(data_dir), "--scenes", str(budget.scenes), "--name", DATASET,
-         "--image-size", str(width), str(height), "--test-fraction", "0.15", "--no-progress"],
+         "--image-size", str(width), str(height), "--test-fraction", "0.25", "--no-progress"],
         log,
     )
     runs = {}
