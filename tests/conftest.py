@@ -13,6 +13,7 @@ import torch  # noqa: E402
 # One intra-op thread: the suite's models are small, and the simulator's software renderer (Mesa
 # llvmpipe) runs threads of its own; two OpenMP threads on two cores shared with it made single-frame
 # inference tens of times slower. STRNET_TEST_THREADS changes it.
+DEFAULT_THREADS = torch.get_num_threads()
 torch.set_num_threads(int(os.environ.get("STRNET_TEST_THREADS", "1")))
 
 FIXTURES = Path(os.environ.get("STRNET_FIXTURES", Path(__file__).resolve().parents[2] / "shared" / "fixtures"))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from conftest import load_golden
+from conftest import DEFAULT_THREADS, load_golden
 from safetensors.torch import load_file
 
 import strnet
@@ -39,8 +39,8 @@ def test_strnet_encoder_matches_reference(strnet_golden):
         cond = policy.encode(data["input.obs_img"], data["input.goal_img"])
         cond_mask0 = policy.encode(data["input.obs_img"], data["input.goal_img"], torch.zeros(2))
     torch.testing.assert_close(cond, data["output.vision_encoder"], **TOL)
-    # Goal mask 0 is exactly the reference (the null token only replaces masked goals).
-    torch.testing.assert_close(cond_mask0, data["output.vision_encoder"], atol=0, rtol=0)
+    # Goal mask 0 computes exactly what no mask computes (the null token only replaces masked goals).
+    torch.testing.assert_close(cond_mask0, cond, atol=0, rtol=0)
 
 
 def test_strnet_heads_match_reference(strnet_golden):
@@ -84,8 +84,41 @@ def test_factorised_encoding_equals_encode(strnet_golden, nomad_golden):
         torch.testing.assert_close(fused, direct, atol=1e-6, rtol=0)
 
 
+@pytest.fixture()
+def default_threads():
+    """The fixture's sampling run was made with torch's default CPU threads. At t = 9 the sampler's
+    x0 estimate divides the noise prediction by sqrt(alphas_cumprod[9]) ~ 1/300, so a 1e-6 change in
+    the UNet's summation order (another thread count) moves pred_x0 by ~3e-4; the teacher-forced test
+    below checks every step independently of that amplification."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(DEFAULT_THREADS)
+    yield
+    torch.set_num_threads(previous)
+
+
 @pytest.mark.parametrize("arch", ["strnet", "nomad"])
-def test_sampling_trace_matches_reference(fixtures_dir, arch, strnet_golden, nomad_golden):
+def test_teacher_forced_sampling_steps_match_reference(fixtures_dir, arch, strnet_golden, nomad_golden):
+    """Each step on its own: our eps from the trace's x, and the scheduler step from the trace's eps."""
+    policy = {"strnet": strnet_golden, "nomad": nomad_golden}[arch][0]
+    trace = load_file(str(fixtures_dir / f"{arch}_sample_trace.safetensors"))
+    scheduler = policy.noise_scheduler
+    generator = torch.Generator().manual_seed(2)
+    torch.randn(8, 8, 2, generator=generator)  # x_init, as the reference drew it
+    x = trace["trace.x_init"]
+    for i in range(10):
+        t = int(trace[f"trace.step{i}.t"])
+        with torch.no_grad():
+            eps = policy.predict_noise(x, torch.tensor(t), trace["trace.cond"])
+        torch.testing.assert_close(eps, trace[f"trace.step{i}.eps"], **TOL)
+        out = scheduler.step(trace[f"trace.step{i}.eps"], torch.tensor(t), x, generator=generator)
+        torch.testing.assert_close(out.pred_original_sample, trace[f"trace.step{i}.pred_x0"], atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(out.prev_sample, trace[f"trace.step{i}.x_prev"], atol=1e-5, rtol=1e-5)
+        x = trace[f"trace.step{i}.x_prev"]
+    torch.testing.assert_close(policy.waypoints_from_normalized(x), trace["trace.waypoints"], **TOL)
+
+
+@pytest.mark.parametrize("arch", ["strnet", "nomad"])
+def test_sampling_trace_matches_reference(fixtures_dir, arch, strnet_golden, nomad_golden, default_threads):
     policy = {"strnet": strnet_golden, "nomad": nomad_golden}[arch][0]
     trace = load_file(str(fixtures_dir / f"{arch}_sample_trace.safetensors"))
     scheduler = policy.noise_scheduler
@@ -123,7 +156,7 @@ def test_sampling_trace_matches_reference(fixtures_dir, arch, strnet_golden, nom
     torch.testing.assert_close(waypoints, trace["trace.waypoints"], **TOL)
 
 
-def test_sample_actions_reproduces_trace_from_seed(fixtures_dir, nomad_golden):
+def test_sample_actions_reproduces_trace_from_seed(fixtures_dir, nomad_golden, default_threads):
     """sample_from_cond draws x then the step noise from one generator, like the reference."""
     policy, _ = nomad_golden
     trace = load_file(str(fixtures_dir / "nomad_sample_trace.safetensors"))

@@ -59,10 +59,11 @@ def test_shapes_finite_and_every_parameter_gets_a_gradient(arch, overrides):
     loss.backward()
     no_grad = [n for n, p in policy.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all()]
     assert no_grad == []
-    # A scalar 1x1-conv weight followed by BatchNorm (STRNet's single-channel maps) is exactly
-    # scale-invariant, so its gradient is 0 up to rounding by construction; every other parameter
-    # must get a non-zero gradient.
-    zero = [n for n, p in policy.named_parameters() if p.grad.abs().sum() == 0 and not (p.numel() == 1 and n.endswith(".0.weight"))]
+    # A single-output-channel 1x1 conv followed by BatchNorm in training mode (STRNet's one-channel
+    # maps): BN removes its scale and shift, so the conv's scalar weight and bias get a zero gradient
+    # up to rounding by construction. Every other parameter must get a non-zero gradient.
+    invariant = lambda n, p: p.numel() == 1 and n.endswith((".0.weight", ".0.bias"))  # noqa: E731
+    zero = [n for n, p in policy.named_parameters() if p.grad.abs().sum() == 0 and not invariant(n, p)]
     assert zero == [], f"parameters with an all-zero gradient: {zero}"
 
 

@@ -12,10 +12,11 @@ import torch
 from torch import nn
 
 from strnet.models.efficientnet import EfficientNetTrunk
+from strnet.models.encoder import FactorisedEncoder
 from strnet.models.transformer import PositionalEncoding, pre_norm_transformer
 
 
-class NoMaDEncoder(nn.Module):
+class NoMaDEncoder(FactorisedEncoder):
     """Observation frames + goal image -> condition vector (B, D), factorised like STRNetEncoder."""
 
     def __init__(
@@ -29,7 +30,7 @@ class NoMaDEncoder(nn.Module):
     ) -> None:
         super().__init__()
         self.context_size = context_size
-        self.encoding_size = encoding_size
+        self.encoding_size = self.token_size = encoding_size
         num_features = EfficientNetTrunk.num_features
         self.obs_encoder = EfficientNetTrunk.create(3, group_norm=True, dropout=True, model_name=obs_encoder)
         self.goal_encoder = EfficientNetTrunk.create(6, group_norm=True, dropout=True, model_name=obs_encoder)
@@ -65,9 +66,4 @@ class NoMaDEncoder(nn.Module):
         return (encoded * self.pool_weights[rows][..., None]).mean(dim=1)
 
     def forward(self, obs_img: torch.Tensor, goal_img: torch.Tensor, goal_mask: torch.Tensor | None = None) -> torch.Tensor:
-        """obs_img (B, 3*(c+1), H, W) oldest first, goal_img (B, 3, H, W) -> (B, D)."""
-        b, _, h, w = obs_img.shape
-        frames = obs_img.reshape(b * (self.context_size + 1), 3, h, w)
-        obs_tokens = self.encode_observations(frames).reshape(b, self.context_size + 1, self.encoding_size)
-        goal_tokens = self.encode_goals(obs_img[:, -3:], goal_img)
-        return self.fuse(obs_tokens, goal_tokens, goal_mask)
+        return self.encode(obs_img, goal_img, goal_mask)

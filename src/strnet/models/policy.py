@@ -33,7 +33,23 @@ from strnet.registry import Registry
 POLICIES: Registry[Callable[[PolicyConfig], nn.Module]] = Registry("policy")
 
 
-class NavPolicy(nn.Module):
+class SamplingMixin:
+    """`sample_actions` for any policy with `encode` and `sample_from_cond`."""
+
+    @torch.no_grad()
+    def sample_actions(
+        self,
+        obs_img: torch.Tensor,
+        goal_img: torch.Tensor,
+        num_samples: int = 8,
+        goal_mask: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """-> waypoints (B, num_samples, L, 2): cumulative sums of unnormalised deltas."""
+        return self.sample_from_cond(self.encode(obs_img, goal_img, goal_mask), num_samples, generator)
+
+
+class NavPolicy(SamplingMixin, nn.Module):
     """Diffusion navigation policy: condition = encoder(frames, goal); waypoints by DDPM; distance head."""
 
     def __init__(self, config: PolicyConfig, vision_encoder: nn.Module) -> None:
@@ -98,20 +114,8 @@ class NavPolicy(nn.Module):
         normalized = diffusion.ddpm_sample(self.predict_noise, cond, x, self.noise_scheduler, generator)
         return self.waypoints_from_normalized(normalized).reshape(b, num_samples, *shape[1:])
 
-    @torch.no_grad()
-    def sample_actions(
-        self,
-        obs_img: torch.Tensor,
-        goal_img: torch.Tensor,
-        num_samples: int = 8,
-        goal_mask: torch.Tensor | None = None,
-        generator: torch.Generator | None = None,
-    ) -> torch.Tensor:
-        """-> waypoints (B, num_samples, L, 2): cumulative sums of unnormalised deltas."""
-        return self.sample_from_cond(self.encode(obs_img, goal_img, goal_mask), num_samples, generator)
 
-
-class VintPolicy(ViNT):
+class VintPolicy(SamplingMixin, ViNT):
     """ViNT with the NavPolicy query methods; official keys sit at the top level."""
 
     def __init__(self, config: VintConfig) -> None:
@@ -138,16 +142,6 @@ class VintPolicy(ViNT):
         positions = self.predict_actions(cond)[..., :2]
         return positions[:, None].expand(-1, num_samples, -1, -1).clone()
 
-    @torch.no_grad()
-    def sample_actions(
-        self,
-        obs_img: torch.Tensor,
-        goal_img: torch.Tensor,
-        num_samples: int = 8,
-        goal_mask: torch.Tensor | None = None,
-        generator: torch.Generator | None = None,
-    ) -> torch.Tensor:
-        return self.sample_from_cond(self.encode(obs_img, goal_img, goal_mask), num_samples, generator)
 
 
 @POLICIES.register("strnet")

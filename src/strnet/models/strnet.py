@@ -21,6 +21,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from strnet.models.efficientnet import EfficientNetTrunk
+from strnet.models.encoder import FactorisedEncoder
 
 SOFT_EDGE_TEMPERATURE = 0.1
 SHIFT_RATIO = 0.125
@@ -195,7 +196,7 @@ def _adapter(in_features: int, out_features: int) -> nn.Sequential:
     return nn.Sequential(nn.Conv2d(in_features, out_features, 1), nn.GroupNorm(32, out_features), nn.GELU())
 
 
-class STRNetEncoder(nn.Module):
+class STRNetEncoder(FactorisedEncoder):
     """Observation frames + goal image -> condition vector (B, D).
 
     Factorised for deployment caching: `encode_observations` (per frame), `encode_goals` (per
@@ -214,7 +215,7 @@ class STRNetEncoder(nn.Module):
     ) -> None:
         super().__init__()
         self.context_size = context_size
-        self.encoding_size = encoding_size
+        self.encoding_size = self.token_size = encoding_size
         num_features = EfficientNetTrunk.num_features
         self.obs_encoder = EfficientNetTrunk.create(3, group_norm=True, dropout=False, model_name=obs_encoder)
         self.obs_adapter = _adapter(num_features, encoding_size)
@@ -255,9 +256,4 @@ class STRNetEncoder(nn.Module):
         return self.final_proj(self.st_gnn(tokens))
 
     def forward(self, obs_img: torch.Tensor, goal_img: torch.Tensor, goal_mask: torch.Tensor | None = None) -> torch.Tensor:
-        """obs_img (B, 3*(c+1), H, W) oldest first, goal_img (B, 3, H, W) -> (B, D)."""
-        b, _, h, w = obs_img.shape
-        frames = obs_img.reshape(b * (self.context_size + 1), 3, h, w)
-        obs_tokens = self.encode_observations(frames).reshape(b, self.context_size + 1, self.encoding_size)
-        goal_tokens = self.encode_goals(obs_img[:, -3:], goal_img)
-        return self.fuse(obs_tokens, goal_tokens, goal_mask)
+        return self.encode(obs_img, goal_img, goal_mask)

@@ -14,6 +14,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from strnet.models.efficientnet import EfficientNetTrunk
+from strnet.models.encoder import FactorisedEncoder
 from strnet.models.transformer import PositionalEncoding, pre_norm_transformer
 
 OUTPUT_LAYERS = (256, 128, 64, 32)
@@ -36,7 +37,7 @@ class MultiLayerDecoder(nn.Module):
         return x
 
 
-class ViNT(nn.Module):
+class ViNT(FactorisedEncoder):
     """forward(obs_img (B, 3*(c+1), H, W), goal_img (B, 3, H, W)) -> (distance (B, 1), actions (B, L, 4 or 2))."""
 
     def __init__(
@@ -56,7 +57,7 @@ class ViNT(nn.Module):
         self.len_traj_pred = len_traj_pred
         self.learn_angle = learn_angle
         self.late_fusion = late_fusion
-        self.obs_encoding_size = obs_encoding_size
+        self.obs_encoding_size = self.token_size = obs_encoding_size
         self.num_action_params = 4 if learn_angle else 2
         num_features = EfficientNetTrunk.num_features
         self.obs_encoder = EfficientNetTrunk.create(3, group_norm=False, dropout=True, model_name=obs_encoder)
@@ -85,13 +86,6 @@ class ViNT(nn.Module):
         if goal_mask is not None and bool(goal_mask.bool().any()):
             raise ValueError("ViNT cannot mask the goal (it was never trained to explore); use nomad or strnet")
         return self.decoder(torch.cat([obs_tokens, goal_tokens[:, None]], dim=1))
-
-    def encode(self, obs_img: torch.Tensor, goal_img: torch.Tensor, goal_mask: torch.Tensor | None = None) -> torch.Tensor:
-        """obs_img (B, 3*(c+1), H, W), goal_img (B, 3, H, W) -> features (B, 32)."""
-        b, _, h, w = obs_img.shape
-        frames = obs_img.reshape(b * (self.context_size + 1), 3, h, w)
-        obs_tokens = self.encode_observations(frames).reshape(b, self.context_size + 1, self.obs_encoding_size)
-        return self.fuse(obs_tokens, self.encode_goals(obs_img[:, -3:], goal_img), goal_mask)
 
     def predict_distance(self, cond: torch.Tensor) -> torch.Tensor:
         """features (B, 32) -> temporal distance (B, 1)."""

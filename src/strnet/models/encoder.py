@@ -1,0 +1,40 @@
+"""The encoder factorisation every policy shares (DESIGN.md section 3).
+
+An encoder turns each observation frame into a token (`encode_observations`, independent of the
+goal, so deployment encodes a frame once), the newest frame plus the goal image into a goal token
+(`encode_goals`, once per candidate goal) and the tokens into the condition (`fuse`). `encode` is
+their composition and is what training and the golden tests run.
+"""
+
+from __future__ import annotations
+
+import abc
+
+import torch
+from torch import nn
+
+
+class FactorisedEncoder(nn.Module, abc.ABC):
+    """Subclasses set `context_size` and `token_size` and define the three steps."""
+
+    context_size: int
+    token_size: int
+
+    @abc.abstractmethod
+    def encode_observations(self, frames: torch.Tensor) -> torch.Tensor:  # (N, 3, H, W) -> (N, D)
+        ...
+
+    @abc.abstractmethod
+    def encode_goals(self, current_frame: torch.Tensor, goal_img: torch.Tensor) -> torch.Tensor:  # -> (B, D)
+        ...
+
+    @abc.abstractmethod
+    def fuse(self, obs_tokens: torch.Tensor, goal_tokens: torch.Tensor, goal_mask: torch.Tensor | None = None) -> torch.Tensor:
+        ...
+
+    def encode(self, obs_img: torch.Tensor, goal_img: torch.Tensor, goal_mask: torch.Tensor | None = None) -> torch.Tensor:
+        """obs_img (B, 3*(c+1), H, W) oldest first, goal_img (B, 3, H, W), goal_mask (B,) or None -> (B, D')."""
+        b, _, h, w = obs_img.shape
+        frames = obs_img.reshape(b * (self.context_size + 1), 3, h, w)
+        obs_tokens = self.encode_observations(frames).reshape(b, self.context_size + 1, self.token_size)
+        return self.fuse(obs_tokens, self.encode_goals(obs_img[:, -3:], goal_img), goal_mask)
