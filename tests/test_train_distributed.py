@@ -24,7 +24,6 @@ from strnet.training import checkpoint as ckpt
 TORCHRUN = Path(sys.executable).with_name("torchrun")
 
 
-@pytest.mark.skipif(not TORCHRUN.is_file() and shutil.which("torchrun") is None, reason="torchrun not installed")
 def test_two_process_run_matches_one_process(tmp_path):
     data = write_tiny_dataset(tmp_path, num_trajectories=5, length=16, train_frac=0.6)
     steps = 5  # crosses the epoch boundary (3 steps per epoch)

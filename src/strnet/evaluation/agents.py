@@ -9,6 +9,7 @@ Agents register in `AGENTS` by name; the learned-policy adapter lives in `policy
 
 from __future__ import annotations
 
+import abc
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -33,7 +34,7 @@ class EpisodeInfo:
     extras: dict = field(default_factory=dict)
 
 
-class Agent:
+class Agent(abc.ABC):
     """Base class: override `reset` and `act`."""
 
     privileged = False
@@ -45,8 +46,9 @@ class Agent:
     def reset(self, info: EpisodeInfo) -> None:
         self.done = False
 
+    @abc.abstractmethod
     def act(self, observation: dict[str, Any]) -> tuple[float, float]:
-        raise NotImplementedError
+        """The (v, w) command for this control step."""
 
 
 class SubgoalNoise:

@@ -7,6 +7,7 @@ they register in `MEASURES`.
 
 from __future__ import annotations
 
+import abc
 import math
 from dataclasses import dataclass
 from typing import Any, Sequence
@@ -103,19 +104,22 @@ class StepRecord:
     distance_to_goal: float
 
 
-class Measure:
+class Measure(abc.ABC):
     """Base: reset at episode start, update every step, value at the end."""
 
     name = "measure"
 
+    @abc.abstractmethod
     def reset(self, episode: Any, start: np.ndarray) -> None:
-        raise NotImplementedError
+        """Start a new episode."""
 
+    @abc.abstractmethod
     def update(self, step: StepRecord) -> None:
-        raise NotImplementedError
+        """Account for one control step."""
 
+    @abc.abstractmethod
     def value(self) -> float:
-        raise NotImplementedError
+        """The episode's value of this measure."""
 
 
 @MEASURES.register("path_length")
