@@ -31,7 +31,7 @@ class QuickstartBudget:
     image_size: tuple[int, int] = (64, 64)
     train_minutes: float = 4.0
     batch_size: int = 16
-    episodes: int = 6
+    episodes: int = 5
     num_samples: int = 4
     seed: int = 0
 
