@@ -64,6 +64,18 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _wait_for_port(port: int, process: subprocess.Popen, timeout: float = 60.0) -> None:
+    """Block until the master accepts connections (it takes seconds to start on a busy machine)."""
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        assert process.poll() is None, f"rosmaster exited with code {process.returncode}"
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.1)
+    raise AssertionError(f"rosmaster did not listen on port {port} within {timeout} s")
+
+
 def test_ros1_node_against_real_master(tmp_path):
     if DIST_PACKAGES not in sys.path:
         sys.path.append(DIST_PACKAGES)
@@ -79,6 +91,11 @@ def test_ros1_node_against_real_master(tmp_path):
     checkpoint = save_checkpoint(tiny_policy("strnet"), tmp_path / "ckpt")
     master = subprocess.Popen(["/usr/bin/python3", "/usr/bin/rosmaster", "--core", "-p", str(port)], env=env,
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        _wait_for_port(port, master)
+    except AssertionError:
+        master.kill()
+        raise
     launcher = f"import sys; sys.path.append({DIST_PACKAGES!r}); from strnet.deploy.ros1_node import main; sys.exit(main())"
     node = subprocess.Popen(
         [sys.executable, "-c", launcher, str(checkpoint), "--num-samples", "4", "__name:=strnet_under_test",
