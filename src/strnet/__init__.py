@@ -10,8 +10,7 @@ The public API (DESIGN.md section 3) is imported lazily so that `import strnet` 
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from strnet.lazy import lazy_getattr
 
 __version__ = "0.1.0"
 
@@ -27,7 +26,4 @@ _LAZY = {
 __all__ = sorted(_LAZY) + ["__version__"]
 
 
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'strnet' has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _LAZY)

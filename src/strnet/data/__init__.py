@@ -9,8 +9,7 @@ converter or plotting function that needs them.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from strnet.lazy import lazy_getattr
 
 _LAZY = {
     "SamplingConfig": "strnet.data.config",
@@ -38,7 +37,4 @@ _LAZY = {
 __all__ = sorted(_LAZY)
 
 
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'strnet.data' has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _LAZY)

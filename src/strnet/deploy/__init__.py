@@ -14,8 +14,7 @@ semantics that `Navigator` follows.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from strnet.lazy import lazy_getattr
 
 _LAZY = {
     "RobotConfig": "strnet.deploy.robot_config",
@@ -40,7 +39,4 @@ _LAZY = {
 __all__ = sorted(_LAZY)
 
 
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'strnet.deploy' has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _LAZY)

@@ -8,8 +8,7 @@ Public names load lazily so `import strnet.training` does not import torch's dis
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from strnet.lazy import lazy_getattr
 
 _LAZY = {
     "TrainConfig": "strnet.training.config",
@@ -25,7 +24,4 @@ _LAZY = {
 __all__ = sorted(_LAZY)
 
 
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'strnet.training' has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _LAZY)
