@@ -3,26 +3,26 @@
 World frame: x forward along the scene, y to the left, yaw counter-clockwise from +x (MiniWorld's x/z
 plane with y = -z, so a yaw equals MiniWorld's `dir`). Every function works on plain arrays so the
 planner, the collision model and the metrics share one definition of "distance to an obstacle".
-(`strnet.geometry` did not exist when the simulator was written; these helpers are local to `sim`.)
+Frames and angle wrapping come from `strnet.geometry`, shared with the data pipeline.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from strnet import geometry
+
 
 def wrap_angle(angle):
-    """Wrap angles (a float or an array) to [-pi, pi)."""
-    wrapped = (np.asarray(angle, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
+    """Wrap angles to [-pi, pi): a float for a scalar (sim code does plain arithmetic on it), else an array."""
+    wrapped = geometry.wrap_angle(angle)
     return float(wrapped) if wrapped.ndim == 0 else wrapped
 
 
 def to_robot_frame(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
     """Express world points (..., 2) in the frame of `pose` = (x, y, yaw): x ahead, y to the left."""
-    points = np.asarray(points, dtype=float)
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    d = points - np.asarray(pose[:2], dtype=float)
-    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+    pose = np.asarray(pose, dtype=float)
+    return geometry.to_local_frame(points, pose[:2], float(pose[2]))
 
 
 def point_segment_distance(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
