@@ -61,3 +61,21 @@ def test_from_gnm_trajectory_and_cli(tmp_path):
     assert main(["topomap", "create", str(tmp_path / "cli_map"), "--trajectory", str(folder), "--every-m", "0.9"]) == 0
     assert len(Topomap.load(tmp_path / "cli_map")) == 4  # frames 0, 3, 6, 7
     assert main(["topomap", "create", str(tmp_path / "bad"), "--trajectory", str(tmp_path / "nope")]) == 2
+
+
+def test_from_ros2_bag_default_spacing(tmp_path):
+    pytest.importorskip("rosbags")
+    from test_data_rosbag import HEADING, write_bag
+
+    bag = tmp_path / "run"
+    rec = write_bag(bag, "sqlite3", "/usb_cam/image_raw", "/odom", image_kind="rgb8", n=40)
+    # Sampled at 4 Hz: messages 5, 10, ..., 35 (7 frames, 0.25 s apart); by default one node a second.
+    topomap = Topomap.from_bag(bag)
+    assert topomap.spacing == {"every_s": 1.0, "frames": [0, 4, 6]} and topomap.source == f"bag:{bag}"
+    np.testing.assert_allclose(topomap.timestamps, [0.0, 1.0, 1.5])
+    np.testing.assert_allclose(topomap.poses[:, :2], [rec[k][1] for k in (5, 25, 35)], atol=1e-12)
+    np.testing.assert_allclose(topomap.poses[:, 2], HEADING, atol=1e-12)
+    assert topomap.images[0].shape == (24, 32, 3)
+    assert Topomap.from_bag(bag, every_n=3).spacing["frames"] == [0, 3, 6]
+    with pytest.raises(ValueError, match="no odometry topic among \\['/wheel_odom'\\]; topics in the bag: /odom"):
+        Topomap.from_bag(bag, odom_topic="/wheel_odom")

@@ -1,7 +1,7 @@
 """`strnet topomap|navigate|serve|export ...`: the deployment commands.
 
     strnet topomap create OUT_DIR (--trajectory DIR | --bag BAG | --frames DIR) [--every-s S | --every-m M | --every-n N]
-    strnet navigate --checkpoint CKPT --replay DIR_OR_BAG [--topomap DIR | --goal-image IMG] --out OUT [--backend onnx]
+    strnet navigate --checkpoint CKPT --replay DIR_OR_BAG [--topomap DIR | --goal-image IMG] --out OUT [--video mp4|gif|both|none] [--backend onnx]
     strnet serve CKPT [--host 127.0.0.1 --port 8888] [--topomap DIR ...] [--backend onnx]
     strnet export onnx CKPT OUT_DIR [--config YAML]
 """
@@ -53,13 +53,17 @@ def _navigator_args(parser: argparse.ArgumentParser) -> None:
 
 def _navigate(args: argparse.Namespace) -> int:
     from strnet.deploy.projection import CameraModel
-    from strnet.deploy.replay import run_replay
+    from strnet.deploy.replay import run_replay, video_outputs
     from strnet.deploy.ros_common import build_navigator
 
+    video_outputs(args.video)  # a missing MP4 encoder fails before the checkpoint loads
     navigator, goal = build_navigator(args)
     navigator.config.mode = args.mode
     camera = CameraModel.from_yaml(args.camera) if args.camera else None
-    summary = run_replay(navigator, args.replay, args.out, camera=camera, goal=goal, image_topic=args.image_topic, max_frames=args.max_frames)
+    summary = run_replay(
+        navigator, args.replay, args.out, camera=camera, goal=goal, image_topic=args.image_topic,
+        max_frames=args.max_frames, video=args.video, odom_topic=args.odom_topic,
+    )
     print(json.dumps(summary, indent=2))
     return 0
 
@@ -113,9 +117,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     goal = navigate.add_mutually_exclusive_group()
     goal.add_argument("--topomap", help="topomap folder; with neither this nor --goal-image the robot explores")
     goal.add_argument("--goal-image")
-    navigate.add_argument("--out", required=True, help="output folder: overlays/, replay.gif, decisions.jsonl")
+    navigate.add_argument("--out", required=True, help="output folder: overlays/, decisions.jsonl, replay.mp4 / replay.gif")
     navigate.add_argument("--camera", help="camera YAML (camera_matrix, dist_coeffs, camera_height, camera_x_offset)")
     navigate.add_argument("--image-topic", help="image topic when replaying a bag")
+    navigate.add_argument("--odom-topic", help="odometry topic when replaying a bag (frames are sampled with odometry)")
+    navigate.add_argument(
+        "--video", choices=("mp4", "gif", "both", "none"),  # replay.VIDEO_OUTPUTS; not imported, the CLI starts light
+        help="video of the overlays: H.264 MP4 (needs PyAV, the deploy extra), GIF, both or none "
+             "(default: mp4 when PyAV is installed, else gif)",
+    )
     navigate.add_argument("--max-frames", type=int)
     navigate.add_argument("--mode", choices=("cached", "uncached", "reference"), default="cached")
     _navigator_args(navigate)

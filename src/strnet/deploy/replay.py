@@ -1,18 +1,22 @@
 """Offline replay of recorded frames through the Navigator (`strnet navigate --replay`).
 
 Sources: a GNM trajectory folder or any folder of numbered images (`0.jpg`, `1.png`, ...), or a ROS 1
-/ ROS 2 bag read with the `strnet.data.rosbag` converter (the `data` extra) at the control rate. For
-every frame the replay writes an overlay PNG (overlay.py), and at the end an animated GIF of the
-overlays and `decisions.jsonl`, one Decision per line.
+/ ROS 2 bag read with the `strnet.data.rosbag` converter (the `data` extra) at the control rate; the
+converter pairs each image with odometry, so a bag needs an odometry topic too. For every frame the
+replay writes an overlay PNG (overlay.py) and a line of `decisions.jsonl` (one Decision per line), and
+at the end the overlays as a video: an H.264 MP4 (yuv420p, which ordinary players open; encoded with
+PyAV from the `deploy` extra) and / or an animated GIF.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import itertools
 import json
 import os
 import re
 import tempfile
+from fractions import Fraction
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
@@ -20,6 +24,8 @@ import numpy as np
 
 _FRAME_NAME = re.compile(r"^(\d+)\.(png|jpg|jpeg)$", re.IGNORECASE)
 BAG_SUFFIXES = (".bag", ".mcap", ".db3")
+# `--video` choice -> the containers written.
+VIDEO_OUTPUTS = {"mp4": ("mp4",), "gif": ("gif",), "both": ("mp4", "gif"), "none": ()}
 
 
 def _is_bag(path: Path) -> bool:
@@ -27,29 +33,45 @@ def _is_bag(path: Path) -> bool:
 
 
 def read_bag_route(bag: str | os.PathLike, image_topic: str | None = None, odom_topic: str | None = None, rate: float = 4.0):
-    """A bag -> (frames as (H, W, 3) uint8 list, poses (N, 3) x, y, yaw, timestamps (N,) seconds)."""
+    """A bag -> (frames as (H, W, 3) uint8 list, poses (N, 3) x, y, yaw, timestamps (N,) seconds).
+
+    Without explicit topics the first image / odometry topic of any bag preset present in the bag is used.
+
+    Raises:
+        RuntimeError when the `data` extra (rosbags) is missing; ValueError naming the bag and the topics
+        it holds when it cannot be read (missing topic, no messages).
+    """
+    from strnet.data.conversion import SourceSkipped
     from strnet.data.image import decode_image
     from strnet.data.rosbag import BAG_PRESETS, read_bag
 
+    if importlib.util.find_spec("rosbags") is None:
+        raise RuntimeError(f"{bag}: reading ROS bags needs the rosbags library; install it with pip install 'strnet[data]'")
     presets = [BAG_PRESETS.get(name) for name in BAG_PRESETS.names()]
     image_topics = [image_topic] if image_topic else list(dict.fromkeys(t for p in presets for t in p.image_topics))
     odom_topics = [odom_topic] if odom_topic else list(dict.fromkeys(t for p in presets for t in p.odom_topics))
     with tempfile.TemporaryDirectory(prefix="strnet-bag-") as staging:
-        count, position, yaw = read_bag(Path(bag), image_topics, odom_topics, Path(staging), rate=rate)
+        try:
+            count, position, yaw = read_bag(Path(bag), image_topics, odom_topics, Path(staging), rate=rate)
+        except SourceSkipped as skip:
+            # The converter skips such a bag and goes on; here the bag is the whole input, so it is an error.
+            raise ValueError(str(skip)) from skip
         frames = [np.asarray(decode_image(Path(staging) / f"{k}.jpg"), dtype=np.uint8) for k in range(count)]
     poses = np.concatenate([position, yaw[:, None]], axis=1)
     return frames, poses, np.arange(count, dtype=np.float64) / rate
 
 
-def iter_frames(source: str | os.PathLike, image_topic: str | None = None, rate: float = 4.0) -> Iterator[np.ndarray]:
-    """Frames (H, W, 3) uint8 of a folder of numbered images or of a bag, in order."""
+def iter_frames(
+    source: str | os.PathLike, image_topic: str | None = None, rate: float = 4.0, odom_topic: str | None = None
+) -> Iterator[np.ndarray]:
+    """Frames (H, W, 3) uint8 of a folder of numbered images or of a bag (sampled at `rate` Hz), in order."""
     from strnet.data.image import decode_image
 
     path = Path(source)
     if not path.exists():
         raise FileNotFoundError(f"replay source not found: {path}")
     if _is_bag(path):
-        frames, _, _ = read_bag_route(path, image_topic, None, rate)
+        frames, _, _ = read_bag_route(path, image_topic, odom_topic, rate)
         yield from frames
         return
     numbered = sorted((int(m.group(1)), entry) for entry in path.iterdir() if (m := _FRAME_NAME.match(entry.name)))
@@ -67,6 +89,51 @@ def write_gif(images: Sequence[np.ndarray], path: Path, fps: float) -> Path:
     return path
 
 
+def write_mp4(images: Sequence[np.ndarray], path: Path, fps: float, crf: int = 23) -> Path:
+    """Frames (H, W, 3) uint8 RGB, all one size -> H.264 MP4 in yuv420p, written atomically.
+
+    yuv420p halves the chroma resolution, so H.264 needs an even width and height: an odd frame gets
+    its last row / column repeated. Needs PyAV (the `deploy` extra).
+    """
+    import av
+
+    if not images:
+        raise ValueError(f"{path}: no frames to encode")
+    height, width = images[0].shape[:2]
+    pad = ((0, height % 2), (0, width % 2), (0, 0))
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        with av.open(str(tmp), mode="w", format="mp4") as container:
+            stream = container.add_stream("libx264", rate=Fraction(fps).limit_denominator(1001), options={"crf": str(crf)})
+            stream.width, stream.height, stream.pix_fmt = width + width % 2, height + height % 2, "yuv420p"
+            for i, image in enumerate(images):
+                if image.shape != (height, width, 3) or image.dtype != np.uint8:
+                    raise ValueError(f"{path}: frame {i} is {image.dtype} {image.shape}; the video is uint8 {(height, width, 3)}")
+                frame = av.VideoFrame.from_ndarray(np.pad(image, pad, mode="edge"), format="rgb24")
+                container.mux(stream.encode(frame))
+            container.mux(stream.encode())  # flush the encoder's delayed frames
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def video_outputs(video: str | None = None) -> tuple[str, ...]:
+    """`--video` choice -> containers to write; None: mp4 when PyAV is installed, else gif.
+
+    Raises:
+        ValueError for an unknown choice; RuntimeError naming the extra when mp4 is asked for without PyAV.
+    """
+    has_pyav = importlib.util.find_spec("av") is not None
+    if video is None:
+        return ("mp4",) if has_pyav else ("gif",)
+    if video not in VIDEO_OUTPUTS:
+        raise ValueError(f"video={video!r}: expected one of {', '.join(VIDEO_OUTPUTS)}")
+    if "mp4" in VIDEO_OUTPUTS[video] and not has_pyav:
+        raise RuntimeError(f"--video {video}: MP4 output needs PyAV (the av package); install it with pip install 'strnet[deploy]'")
+    return VIDEO_OUTPUTS[video]
+
+
 def run_replay(
     navigator,
     source: str | os.PathLike,
@@ -75,14 +142,20 @@ def run_replay(
     goal: Any = None,
     image_topic: str | None = None,
     max_frames: int | None = None,
-    video: bool = True,
+    video: str | None = None,
+    odom_topic: str | None = None,
 ) -> dict[str, Any]:
-    """Replay `source` through `navigator` (reset with `goal`) and write overlays, GIF and JSON lines."""
+    """Replay `source` through `navigator` (reset with `goal`) and write overlays, JSON lines and videos.
+
+    `video` is a `VIDEO_OUTPUTS` choice (None: mp4 when PyAV is installed, else gif); the summary's
+    "videos" maps each written container to its path.
+    """
     from PIL import Image
 
     from strnet.deploy.overlay import draw_overlay
     from strnet.deploy.topomap import Topomap
 
+    containers = video_outputs(video)  # before any compute: a missing encoder fails now
     out_dir = Path(out_dir)
     frames_dir = out_dir / "overlays"
     frames_dir.mkdir(parents=True, exist_ok=True)
@@ -96,7 +169,7 @@ def run_replay(
 
         goal_image = to_rgb_array(goal, "goal image")
     with decisions_path.open("w") as log:
-        for frame in itertools.islice(iter_frames(source, image_topic, navigator.config.robot.frame_rate), max_frames):
+        for frame in itertools.islice(iter_frames(source, image_topic, navigator.config.robot.frame_rate, odom_topic), max_frames):
             decision = navigator.step(frame)
             log.write(json.dumps(decision.to_dict()) + "\n")
             subgoal = goal_image
@@ -108,6 +181,7 @@ def run_replay(
             if decision.reached and reached_at is None:
                 reached_at = decision.step
     summary: dict[str, Any] = {"frames": len(overlays), "decisions": str(decisions_path), "overlays": str(frames_dir), "reached_at": reached_at}
-    if video and overlays:
-        summary["video"] = str(write_gif(overlays, out_dir / "replay.gif", navigator.config.robot.frame_rate))
+    writers = {"mp4": write_mp4, "gif": write_gif}
+    fps = navigator.config.robot.frame_rate
+    summary["videos"] = {c: str(writers[c](overlays, out_dir / f"replay.{c}", fps)) for c in containers} if overlays else {}
     return summary
