@@ -36,11 +36,11 @@ def arc_length(t):
     return 0.5 + 0.5 * (t - 3.0)
 
 
-def recording(n=120):
+def recording(n=120, period_ns=PERIOD_NS):
     """Per message k: time (ns), position (2,), the RGB image (24, 32, 3) identifying k."""
     out = []
     for k in range(n):
-        t = k * PERIOD_NS / 1e9
+        t = k * period_ns / 1e9
         s = arc_length(t)
         # A slow sideways drift (perpendicular to the heading, so not forward or backward motion)
         # makes every pose unique although the robot drives back over its own path.
@@ -49,7 +49,7 @@ def recording(n=120):
         image[..., 0] = 200  # red-dominant, to catch swapped channels
         image[..., 1] = (k % 16) * 16 + 8  # green and blue encode k in steps JPEG cannot blur together
         image[..., 2] = (k // 16) * 16 + 8
-        out.append((START_NS + k * PERIOD_NS, np.array([s * math.cos(HEADING), s * math.sin(HEADING)]) + drift, image))
+        out.append((START_NS + k * period_ns, np.array([s * math.cos(HEADING), s * math.sin(HEADING)]) + drift, image))
     return out
 
 
@@ -89,9 +89,12 @@ def _messages(typestore, k, t_ns, position, image, image_kind, yaw):
     return image_msg, image_type, odom
 
 
-def write_bag(path, fmt, image_topic, odom_topic, image_kind="compressed", n=120, yaw=HEADING):
-    """Write the recording; fmt is 'ros1', 'sqlite3' or 'mcap'. Returns the recording."""
-    rec = recording(n)
+def write_bag(path, fmt, image_topic, odom_topic, image_kind="compressed", n=120, yaw=HEADING, period_ns=PERIOD_NS):
+    """Write the recording (odometry at t, its image 1 ms later; no odometry when odom_topic is None).
+
+    fmt is 'ros1', 'sqlite3' or 'mcap'. Returns the recording.
+    """
+    rec = recording(n, period_ns)
     if fmt == "ros1":
         typestore = get_typestore(Stores.ROS1_NOETIC)
         writer, serialize = Writer1(path), typestore.serialize_ros1
@@ -102,10 +105,11 @@ def write_bag(path, fmt, image_topic, odom_topic, image_kind="compressed", n=120
     with writer:
         image_type = "sensor_msgs/msg/CompressedImage" if image_kind == "compressed" else "sensor_msgs/msg/Image"
         image_conn = writer.add_connection(image_topic, image_type, typestore=typestore)
-        odom_conn = writer.add_connection(odom_topic, "nav_msgs/msg/Odometry", typestore=typestore)
+        odom_conn = writer.add_connection(odom_topic, "nav_msgs/msg/Odometry", typestore=typestore) if odom_topic else None
         for k, (t_ns, position, image) in enumerate(rec):
             image_msg, image_type, odom = _messages(typestore, k, t_ns, position, image, image_kind, yaw)
-            writer.write(odom_conn, t_ns, serialize(odom, "nav_msgs/msg/Odometry"))
+            if odom_conn is not None:
+                writer.write(odom_conn, t_ns, serialize(odom, "nav_msgs/msg/Odometry"))
             writer.write(image_conn, t_ns + 1_000_000, serialize(image_msg, image_type))
     return rec
 
@@ -233,6 +237,39 @@ def test_wrong_topic_empty_bag_and_bad_arguments_are_clear(tmp_path, capsys):
     assert "no such bag file or folder" in capsys.readouterr().err
 
 
+def test_bag_without_odometry_is_skipped_with_the_topics_it_holds(tmp_path, capsys):
+    # The converter needs positions; only the deployment replay reads such a bag (images alone).
+    bag = tmp_path / "cam.bag"
+    write_bag(bag, "ros1", "/image_raw/compressed", None, n=30)
+    assert main(["data", "convert-bag", str(bag), str(tmp_path / "out"), "--preset", "scand", "--no-progress"]) == 1
+    out = capsys.readouterr().out
+    assert (f"{bag}: no odometry topic among ['/odom', '/jackal_velocity_controller/odom']; topics in the bag: "
+            "/image_raw/compressed (sensor_msgs/msg/CompressedImage, 30 msgs)") in out
+    assert list_trajectories(tmp_path / "out") == []
+
+
+def test_topic_candidates_and_preset_yaw_offset(monkeypatch):
+    from strnet.data import rosbag
+    from strnet.data.conversion import SourceSkipped
+    from strnet.registry import Registry
+
+    tartan = ("/multisense/left/image_rect_color", "/odometry/filtered_odom")
+    assert rosbag.topic_candidates("tartan_drive") == ((tartan[0],), (tartan[1],), math.pi / 2)
+    assert rosbag.topic_candidates("tartan_drive", odom_topic="/odom") == ((tartan[0],), ("/odom",), math.pi / 2)
+    images, odoms, offset = rosbag.topic_candidates(None, image_topic="/cam")
+    assert images == ("/cam",) and offset is None  # every preset's odometry topics, each once
+    assert sorted(odoms) == ["/jackal_velocity_controller/odom", "/odom", "/odometry", "/odometry/filtered_odom"]
+    assert rosbag.preset_ang_offset(*tartan) == math.pi / 2
+    assert rosbag.preset_ang_offset("/image_raw/compressed", "/odom") == 0.0
+    assert rosbag.preset_ang_offset(tartan[0], "/odom") == 0.0  # no preset lists both: no offset
+    presets = Registry("bag preset")
+    presets.register("a")(rosbag.BagPreset(("/cam",), ("/odom",), ang_offset=0.5))
+    presets.register("b")(rosbag.BagPreset(("/cam",), ("/odom",)))
+    monkeypatch.setattr(rosbag, "BAG_PRESETS", presets)
+    with pytest.raises(SourceSkipped, match="belong to presets with different yaw offsets \\{'a': 0.5, 'b': 0.0\\}; name the preset"):
+        rosbag.preset_ang_offset("/cam", "/odom", "x.bag")
+
+
 def test_rate_sampler_and_forward_segments_hand_cases():
     sampler = RateSampler(4.0, start_ns=0)
     assert sampler.image(100_000_000, "i0") is None  # no odometry yet
@@ -240,6 +277,11 @@ def test_rate_sampler_and_forward_segments_hand_cases():
     assert sampler.odom(250_000_000, "o1") == (250_000_000, "i0", "o1")
     assert sampler.image(400_000_000, "i1") is None
     assert sampler.image(500_000_000, "i2") == (500_000_000, "i2", "o1")
+    images_only = RateSampler(4.0, start_ns=0, needs_odom=False)
+    assert images_only.image(200_000_000, "i0") is None  # < 0.25 s since the start
+    assert images_only.image(300_000_000, "i1") == (300_000_000, "i1", None)
+    assert images_only.image(500_000_000, "i2") is None  # 0.2 s after the last sample
+    assert images_only.image(550_000_000, "i3") == (550_000_000, "i3", None)
     position = np.array([[0, 0], [1, 0], [2, 0], [1.5, 0], [1.0, 0], [2, 0], [3, 0], [3, 0], [4, 0]], dtype=float)
     yaw = np.zeros(len(position))
     # Steps: + + - - + + 0 +  -> runs [0,3) [3,4) [4,7) [7,9); standing still also cuts (reference rule).

@@ -146,3 +146,25 @@ def test_topomap_and_replay_from_a_bag(tmp_path, capsys, fmt, image_topic, odom_
     assert main(["topomap", "create", str(tmp_path / "bad"), "--bag", str(bag), "--image-topic", "/nope"]) == 2
     err = capsys.readouterr().err
     assert "no image topic among ['/nope']" in err and image_topic in err and "Traceback" not in err
+
+
+def test_topomap_and_replay_from_a_bag_without_odometry(tmp_path):
+    pytest.importorskip("rosbags")
+    import yaml
+
+    from test_data_rosbag import write_bag
+
+    # Images alone at 20 Hz (messages k = 0..39): sampled at the robot's 4 Hz from their timestamps,
+    # messages 5, 10, ..., 35, as with odometry; the topomap has no poses.
+    bag = tmp_path / "cam.bag"
+    write_bag(bag, "ros1", "/image_raw/compressed", None, n=40)
+    assert main(["topomap", "create", str(tmp_path / "map"), "--bag", str(bag), "--preset", "scand", "--every-s", "0.5"]) == 0
+    meta = yaml.safe_load((tmp_path / "map" / "topomap.yaml").read_text())
+    assert meta["poses"] is None and meta["provenance"]["odom_topic"] is None
+    assert meta["timestamps"] == [0.0, 0.5, 1.0, 1.5]
+    checkpoint = save_checkpoint(tiny_policy("strnet"), tmp_path / "ckpt")
+    out = tmp_path / "out"
+    assert main(["navigate", "--checkpoint", str(checkpoint), "--replay", str(bag), "--topomap", str(tmp_path / "map"),
+                 "--preset", "scand", "--radius", "1", "--num-samples", "2", "--out", str(out), "--video", "none"]) == 0
+    lines = [json.loads(line) for line in (out / "decisions.jsonl").read_text().splitlines()]
+    assert [d["step"] for d in lines] == list(range(7)) and all(0 <= d["closest_node"] < 4 for d in lines[2:])

@@ -79,3 +79,79 @@ def test_from_ros2_bag_default_spacing(tmp_path):
     assert Topomap.from_bag(bag, every_n=3).spacing["frames"] == [0, 3, 6]
     with pytest.raises(ValueError, match="no odometry topic among \\['/wheel_odom'\\]; topics in the bag: /odom"):
         Topomap.from_bag(bag, odom_topic="/wheel_odom")
+
+
+def test_from_bag_uses_the_real_sample_times(tmp_path):
+    pytest.importorskip("rosbags")
+    from test_data_rosbag import write_bag
+
+    # Odometry at 7 Hz sampled at 4 Hz: a sample is due 0.25 s after the last one, so every second
+    # message (0.2857 s apart) is taken: messages 2, 4, ..., 38. Timestamps 0.25 s apart would put the
+    # 1.1 s nodes at frames 0, 5, 10, 15; the real times put them at 0, 4, 8, 12, 16.
+    period_ns = 10**9 // 7
+    bag = tmp_path / "run.bag"
+    rec = write_bag(bag, "ros1", "/image_raw/compressed", "/odom", n=40, period_ns=period_ns)
+    topomap = Topomap.from_bag(bag, every_s=1.1)
+    messages = [2, 10, 18, 26, 34, 38]  # frames 0, 4, 8, 12, 16 and the last, 18
+    assert topomap.spacing == {"every_s": 1.1, "frames": [0, 4, 8, 12, 16, 18]}
+    np.testing.assert_allclose(topomap.timestamps, [(k - 2) * period_ns / 1e9 for k in messages], atol=1e-9)
+    np.testing.assert_allclose(topomap.poses[:, :2], [rec[k][1] for k in messages], atol=1e-12)
+
+
+def test_from_bag_without_odometry(tmp_path, capsys):
+    pytest.importorskip("rosbags")
+    import yaml
+
+    from strnet.cli import main
+    from test_data_rosbag import _message_of_frame, write_bag
+
+    # Images alone at 20 Hz (1 ms after the odometry times of the other tests): sampled at 4 Hz from
+    # their own timestamps, messages 5, 10, ..., 35; one node a second by default.
+    bag = tmp_path / "cam"
+    rec = write_bag(bag, "mcap", "/fisheye_image/compressed", None, n=40)
+    topomap = Topomap.from_bag(bag)
+    assert topomap.poses is None and topomap.spacing == {"every_s": 1.0, "frames": [0, 4, 6]}
+    np.testing.assert_allclose(topomap.timestamps, [0.0, 1.0, 1.5])
+    assert [_message_of_frame(image, rec) for image in topomap.images] == [5, 25, 35]
+    assert topomap.provenance == {
+        "image_topic": "/fisheye_image/compressed", "odom_topic": None, "ang_offset": 0.0, "rate": 4.0,
+        "poses": "unknown: the bag has no odometry",
+    }
+    topomap.save(tmp_path / "map")
+    meta = yaml.safe_load((tmp_path / "map" / "topomap.yaml").read_text())
+    assert meta["poses"] is None and meta["provenance"]["poses"] == "unknown: the bag has no odometry"
+    assert Topomap.load(tmp_path / "map").provenance == topomap.provenance
+    # Distance spacing needs positions: a clear error naming the missing odometry, also on the CLI.
+    with pytest.raises(ValueError, match="every_m \\(--every-m\\) spacing needs positions, but the bag has no odometry"):
+        Topomap.from_bag(bag, every_m=0.5)
+    assert main(["topomap", "create", str(tmp_path / "m2"), "--bag", str(bag), "--every-m", "0.5"]) == 2
+    err = capsys.readouterr().err
+    assert "the bag has no odometry (no nav_msgs/Odometry messages" in err and "Traceback" not in err
+    assert main(["topomap", "create", str(tmp_path / "m3"), "--bag", str(bag), "--every-n", "3"]) == 0
+    assert yaml.safe_load((tmp_path / "m3" / "topomap.yaml").read_text())["spacing"]["frames"] == [0, 3, 6]
+    # An odometry topic asked for by name must be there.
+    with pytest.raises(ValueError, match="no odometry topic among \\['/odom'\\]; topics in the bag: /fisheye_image/compressed"):
+        Topomap.from_bag(bag, odom_topic="/odom")
+
+
+def test_from_bag_applies_the_preset_yaw_offset(tmp_path):
+    pytest.importorskip("rosbags")
+    import math
+
+    import yaml
+
+    from strnet.cli import main
+    from test_data_rosbag import HEADING, write_bag
+
+    # TartanDrive's odometry yaw is a quarter turn behind the heading; its preset adds pi/2, found from
+    # its topics, from explicit topics that are its topics, or from --preset.
+    bag = tmp_path / "tartan.bag"
+    topics = ("/multisense/left/image_rect_color", "/odometry/filtered_odom")
+    write_bag(bag, "ros1", *topics, image_kind="bgr8", n=40, yaw=HEADING - math.pi / 2)
+    for topomap in (Topomap.from_bag(bag), Topomap.from_bag(bag, *topics), Topomap.from_bag(bag, preset="tartan_drive")):
+        np.testing.assert_allclose(topomap.poses[:, 2], HEADING, atol=1e-12)
+        assert topomap.provenance["ang_offset"] == pytest.approx(math.pi / 2)
+    assert main(["topomap", "create", str(tmp_path / "map"), "--bag", str(bag), "--preset", "tartan_drive", "--every-n", "2"]) == 0
+    np.testing.assert_allclose(np.asarray(yaml.safe_load((tmp_path / "map" / "topomap.yaml").read_text())["poses"])[:, 2], HEADING, atol=1e-6)
+    with pytest.raises(ValueError, match="no image topic among \\['/image_raw/compressed', '/camera/rgb/image_raw/compressed'\\]"):
+        Topomap.from_bag(bag, preset="scand")

@@ -11,6 +11,9 @@ bare `.mcap` / `.db3` file) with the `rosbags` library. Per bag:
 4. cut backward / stationary motion (`segments.forward_segments`); each forward run of at least
    `min_frames` frames becomes trajectory `<bag name>_<k>`.
 
+`read_bag` is shared with the deployment replay (`strnet.deploy.replay.read_bag_route`), which also
+reads bags without odometry (images alone at the rate); the converter needs positions, so it does not.
+
 JPEG CompressedImages are written byte for byte; other encodings and raw Images (rgb8, bgr8, rgba8,
 bgra8, mono8, mono16, 8UC3 as BGR) are JPEG-encoded, optionally after the 4:3 crop and resize. A bag
 whose topics are missing or that has no messages is skipped with a message that lists what the bag
@@ -128,23 +131,71 @@ def _choose_topic(reader, candidates: Sequence[str], types: Sequence[str], what:
     raise SourceSkipped(f"{path}: no {what} topic among {list(candidates)}; topics in the bag: {present}")
 
 
+def topic_candidates(
+    preset: str | None, image_topic: str | None = None, odom_topic: str | None = None
+) -> tuple[tuple[str, ...], tuple[str, ...], float | None]:
+    """(image topic candidates, odometry topic candidates, yaw offset); explicit topics override the preset's.
+
+    Without a preset the candidates are those of every preset and the offset is None: `read_bag` then
+    takes the offset of the preset whose topics it finds (`preset_ang_offset`).
+    """
+    presets = [BAG_PRESETS.get(preset)] if preset is not None else [BAG_PRESETS.get(name) for name in BAG_PRESETS.names()]
+    image_topics = (image_topic,) if image_topic else tuple(dict.fromkeys(t for p in presets for t in p.image_topics))
+    odom_topics = (odom_topic,) if odom_topic else tuple(dict.fromkeys(t for p in presets for t in p.odom_topics))
+    return image_topics, odom_topics, presets[0].ang_offset if preset is not None else None
+
+
+def preset_ang_offset(image_topic: str, odom_topic: str, source: str | os.PathLike = "bag") -> float:
+    """Yaw offset of the preset(s) listing both topics; 0 when no preset lists both.
+
+    Raises:
+        SourceSkipped when presets with different offsets list both (the preset must then be named).
+    """
+    presets = {name: BAG_PRESETS.get(name) for name in BAG_PRESETS.names()}
+    matches = {name: p.ang_offset for name, p in presets.items() if image_topic in p.image_topics and odom_topic in p.odom_topics}
+    if len(set(matches.values())) > 1:
+        raise SourceSkipped(
+            f"{source}: topics {image_topic} and {odom_topic} belong to presets with different yaw offsets {matches}; name the preset"
+        )
+    return next(iter(matches.values()), 0.0)
+
+
+@dataclass(frozen=True)
+class BagSamples:
+    """A bag sampled at a fixed rate; frame k's JPEG is `staging/k.jpg`.
+
+    time_ns (N,) bag time of each sample; position (N, 2) and yaw (N,) (with `ang_offset` added) from
+    odometry, None when the bag was read without odometry (`odom_topic` None).
+    """
+
+    count: int
+    time_ns: np.ndarray
+    position: np.ndarray | None
+    yaw: np.ndarray | None
+    image_topic: str
+    odom_topic: str | None
+    ang_offset: float
+
+
 def read_bag(
     path: Path,
     image_topics: Sequence[str],
     odom_topics: Sequence[str],
     staging: Path,
     rate: float = 4.0,
-    ang_offset: float = 0.0,
+    ang_offset: float | None = 0.0,
     resize: Sequence[int] | None = None,
     progress: bool = False,
-) -> tuple[int, np.ndarray, np.ndarray]:
+    require_odom: bool = True,
+) -> BagSamples:
     """Sample a bag at `rate`, writing frame k's JPEG to `staging/k.jpg`.
 
-    Returns:
-        (number of frames, position (N, 2), yaw (N,)).
+    `ang_offset` None: the offset of the preset whose topics are found (`preset_ang_offset`). With
+    `require_odom=False` a bag holding no nav_msgs/Odometry message at all is sampled from its images
+    alone (positions unknown); one that holds odometry still needs an odometry topic among the candidates.
 
     Raises:
-        SourceSkipped with the reason when the bag cannot be converted.
+        SourceSkipped with the reason when the bag cannot be read.
     """
     from rosbags.highlevel import AnyReader, AnyReaderError
     from rosbags.rosbag1 import ReaderError as Reader1Error
@@ -162,11 +213,17 @@ def read_bag(
         if reader.message_count == 0:
             raise SourceSkipped(f"{path}: the bag holds no messages")
         image_topic = _choose_topic(reader, image_topics, IMAGE_TYPES, "image", path)
-        odom_topic = _choose_topic(reader, odom_topics, ODOM_TYPES, "odometry", path)
-        connections = [c for c in reader.connections if c.topic in (image_topic, odom_topic)]
-        total = sum(reader.topics[t].msgcount for t in (image_topic, odom_topic))
-        sampler = RateSampler(rate, reader.start_time)
-        positions, yaws = [], []
+        has_odometry = any(info.msgtype in ODOM_TYPES and info.msgcount > 0 for info in reader.topics.values())
+        odom_topic = _choose_topic(reader, odom_topics, ODOM_TYPES, "odometry", path) if require_odom or has_odometry else None
+        if ang_offset is not None:
+            offset = float(ang_offset)
+        else:
+            offset = preset_ang_offset(image_topic, odom_topic, path) if odom_topic is not None else 0.0
+        topics = [t for t in (image_topic, odom_topic) if t is not None]
+        connections = [c for c in reader.connections if c.topic in topics]
+        total = sum(reader.topics[t].msgcount for t in topics)
+        sampler = RateSampler(rate, reader.start_time, needs_odom=odom_topic is not None)
+        times, positions, yaws = [], [], []
         staging.mkdir(parents=True, exist_ok=True)
         messages = reader.messages(connections=connections)
         for connection, timestamp, raw in tqdm(messages, total=total, desc=bag_name(path), unit="msg", disable=not progress):
@@ -177,27 +234,33 @@ def read_bag(
             if due is None:
                 continue
             t_ns, (image_raw, image_type), odom_raw = due
-            frame = len(positions)
+            frame = len(times)
             source = f"{path}:{image_topic}@{t_ns}"
             try:
                 image_msg = reader.deserialize(image_raw, image_type)
-                odom = reader.deserialize(odom_raw, "nav_msgs/msg/Odometry")
+                odom = None if odom_topic is None else reader.deserialize(odom_raw, "nav_msgs/msg/Odometry")
             except SerdeError as error:
                 raise SourceSkipped(f"{source}: cannot deserialise message ({error})") from error
             (staging / f"{frame}.jpg").write_bytes(image_message_to_jpeg(image_msg, image_type, source, resize))
-            pose = odom.pose.pose
-            q = pose.orientation
-            positions.append((pose.position.x, pose.position.y))
-            yaws.append(float(quaternion_to_yaw(q.x, q.y, q.z, q.w)) + ang_offset)
+            times.append(t_ns)
+            if odom is not None:
+                pose = odom.pose.pose
+                q = pose.orientation
+                positions.append((pose.position.x, pose.position.y))
+                yaws.append(float(quaternion_to_yaw(q.x, q.y, q.z, q.w)) + offset)
     finally:
         reader.close()
-    if not positions:
-        raise SourceSkipped(f"{path}: no sample had both an image on {image_topic} and odometry on {odom_topic}")
+    if not times:
+        paired = f"both an image on {image_topic} and odometry on {odom_topic}" if odom_topic else f"an image on {image_topic}"
+        raise SourceSkipped(f"{path}: no sample had {paired} (the first sample comes {1 / rate:g} s after the bag starts)")
+    time_ns = np.asarray(times, dtype=np.int64)
+    if odom_topic is None:
+        return BagSamples(len(times), time_ns, None, None, image_topic, None, offset)
     position, yaw = np.asarray(positions, dtype=np.float64), np.asarray(yaws, dtype=np.float64)
     bad = ~(np.isfinite(position).all(axis=1) & np.isfinite(yaw))
     if bad.any():
         raise SourceSkipped(f"{path}: non-finite odometry at sample {int(np.argmax(bad))} on {odom_topic}")
-    return len(positions), position, yaw
+    return BagSamples(len(times), time_ns, position, yaw, image_topic, odom_topic, offset)
 
 
 def find_bags(paths: Sequence[str | os.PathLike]) -> list[Path]:
@@ -237,10 +300,9 @@ def convert_bags(
 
     if preset is None and (image_topic is None or odom_topic is None):
         raise ValueError("convert-bag needs --preset NAME, or both --image-topic and --odom-topic")
-    chosen = BAG_PRESETS.get(preset) if preset is not None else BagPreset((), ())
-    image_topics = (image_topic,) if image_topic else chosen.image_topics
-    odom_topics = (odom_topic,) if odom_topic else chosen.odom_topics
-    offset = chosen.ang_offset if ang_offset is None else float(ang_offset)
+    image_topics, odom_topics, preset_offset = topic_candidates(preset, image_topic, odom_topic)
+    # Explicit topics without a preset: no offset unless one is given (the ledger records the value).
+    offset = float(ang_offset) if ang_offset is not None else (preset_offset if preset_offset is not None else 0.0)
     if not rate > 0:
         raise ValueError(f"--rate must be positive, got {rate}")
     if min_frames < 1:
@@ -281,11 +343,12 @@ def convert_bags(
             continue
         staging = out_dir / f"{_TEMP_PREFIX}bag-{bag_name(source)}"
         try:
-            count, position, yaw = read_bag(source, image_topics, odom_topics, staging, rate, offset, resize, progress)
+            samples = read_bag(source, image_topics, odom_topics, staging, rate, offset, resize, progress)
+            position, yaw = samples.position, samples.yaw
             segments = forward_segments(position, yaw, min_frames=min_frames)
             if not segments:
                 raise SourceSkipped(
-                    f"{source}: no forward-moving run of at least {min_frames} frames in {count} samples at {rate} Hz"
+                    f"{source}: no forward-moving run of at least {min_frames} frames in {samples.count} samples at {rate} Hz"
                 )
         except SourceSkipped as skip:
             if staging.exists():

@@ -5,6 +5,7 @@ Both are pure functions, used by the bag converter and tested on hand-made seque
 * `RateSampler` follows the reference's synchronisation: keep the latest image and the latest
   odometry message; whenever a message arrives at least 1/rate seconds after the last emitted sample
   (the first one is measured from the start of the recording) and both are known, emit the pair.
+  Without odometry (`needs_odom=False`, for replaying a bag that has none) images alone are sampled.
 * `forward_segments` keeps the maximal runs of frames where every step moves forward along the
   previous heading by at least `eps` metres (the reference's `is_backwards` test, so standing still
   also cuts), dropping runs shorter than `min_frames`.
@@ -25,11 +26,13 @@ class RateSampler:
     """Streaming (image, odometry) pairing at a fixed rate.
 
     Feed messages in time order with `image(t, payload)` / `odom(t, payload)`; each returns the pair
-    `(t, image_payload, odom_payload)` when a sample is due, else None. Times are nanoseconds.
+    `(t, image_payload, odom_payload)` when a sample is due, else None. Times are nanoseconds. With
+    `needs_odom=False` a sample needs only an image; its odometry payload is the latest one or None.
     """
 
     rate_hz: float
     start_ns: int
+    needs_odom: bool = True
     _last_ns: int = field(init=False)
     _image: Any = field(default=None, init=False)
     _odom: Any = field(default=None, init=False)
@@ -41,7 +44,7 @@ class RateSampler:
         self._last_ns = int(self.start_ns)
 
     def _maybe_emit(self, t_ns: int):
-        if self._image is not None and self._odom is not None and t_ns - self._last_ns >= self._period_ns:
+        if self._image is not None and (self._odom is not None or not self.needs_odom) and t_ns - self._last_ns >= self._period_ns:
             self._last_ns = t_ns
             return t_ns, self._image, self._odom
         return None

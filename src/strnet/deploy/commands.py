@@ -1,7 +1,9 @@
 """`strnet topomap|navigate|serve|export ...`: the deployment commands.
 
-    strnet topomap create OUT_DIR (--trajectory DIR | --bag BAG | --frames DIR) [--every-s S | --every-m M | --every-n N]
-    strnet navigate --checkpoint CKPT --replay DIR_OR_BAG [--topomap DIR | --goal-image IMG] --out OUT [--video mp4|gif|both|none] [--backend onnx]
+    strnet topomap create OUT_DIR (--trajectory DIR | --bag BAG [--preset NAME] | --frames DIR)
+                          [--every-s S | --every-m M | --every-n N]
+    strnet navigate --checkpoint CKPT --replay DIR_OR_BAG [--preset NAME] [--topomap DIR | --goal-image IMG] --out OUT
+                    [--video mp4|gif|both|none] [--backend onnx]
     strnet serve CKPT [--host 127.0.0.1 --port 8888] [--topomap DIR ...] [--backend onnx]
     strnet export onnx CKPT OUT_DIR [--config YAML]
 """
@@ -27,7 +29,7 @@ def _topomap_create(args: argparse.Namespace) -> int:
     if args.trajectory:
         topomap = Topomap.from_trajectory(args.trajectory, frame_rate=args.frame_rate, **spacing)
     elif args.bag:
-        topomap = Topomap.from_bag(args.bag, args.image_topic, args.odom_topic, **spacing)
+        topomap = Topomap.from_bag(args.bag, args.image_topic, args.odom_topic, preset=args.preset, **spacing)
     else:
         from strnet.deploy.replay import iter_frames
 
@@ -62,7 +64,7 @@ def _navigate(args: argparse.Namespace) -> int:
     camera = CameraModel.from_yaml(args.camera) if args.camera else None
     summary = run_replay(
         navigator, args.replay, args.out, camera=camera, goal=goal, image_topic=args.image_topic,
-        max_frames=args.max_frames, video=args.video, odom_topic=args.odom_topic,
+        max_frames=args.max_frames, video=args.video, odom_topic=args.odom_topic, preset=args.preset,
     )
     print(json.dumps(summary, indent=2))
     return 0
@@ -95,6 +97,15 @@ def _export_onnx(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bag_preset(parser: argparse.ArgumentParser) -> None:
+    from strnet.data.rosbag import BAG_PRESETS  # light (rosbags itself loads when a bag is read)
+
+    parser.add_argument(
+        "--preset", choices=BAG_PRESETS.names(),
+        help="bag topic preset (as in data convert-bag): its topics and yaw offset (default: any preset's topics found)",
+    )
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     topomap = subparsers.add_parser("topomap", help="build topological maps")
     topomap_sub = topomap.add_subparsers(dest="topomap_command", metavar="ACTION")
@@ -106,7 +117,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     source.add_argument("--bag", help="ROS 1 / ROS 2 bag (needs the data extra)")
     source.add_argument("--frames", help="folder of numbered images")
     create.add_argument("--image-topic")
-    create.add_argument("--odom-topic")
+    create.add_argument("--odom-topic", help="odometry topic of a bag (default: a preset's; a bag without odometry has no poses)")
+    _bag_preset(create)
     create.add_argument("--frame-rate", type=float, default=4.0, help="Hz of the trajectory / frame folder (for --every-s)")
     _spacing(create)
     create.set_defaults(func=_topomap_create)
@@ -120,7 +132,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     navigate.add_argument("--out", required=True, help="output folder: overlays/, decisions.jsonl, replay.mp4 / replay.gif")
     navigate.add_argument("--camera", help="camera YAML (camera_matrix, dist_coeffs, camera_height, camera_x_offset)")
     navigate.add_argument("--image-topic", help="image topic when replaying a bag")
-    navigate.add_argument("--odom-topic", help="odometry topic when replaying a bag (frames are sampled with odometry)")
+    navigate.add_argument("--odom-topic", help="odometry topic when replaying a bag (default: a preset's, or none if the bag has none)")
+    _bag_preset(navigate)
     navigate.add_argument(
         "--video", choices=("mp4", "gif", "both", "none"),  # replay.VIDEO_OUTPUTS; not imported, the CLI starts light
         help="video of the overlays: H.264 MP4 (needs PyAV, the deploy extra), GIF, both or none "

@@ -1,11 +1,12 @@
 """Offline replay of recorded frames through the Navigator (`strnet navigate --replay`).
 
 Sources: a GNM trajectory folder or any folder of numbered images (`0.jpg`, `1.png`, ...), or a ROS 1
-/ ROS 2 bag read with the `strnet.data.rosbag` converter (the `data` extra) at the control rate; the
-converter pairs each image with odometry, so a bag needs an odometry topic too. For every frame the
-replay writes an overlay PNG (overlay.py) and a line of `decisions.jsonl` (one Decision per line), and
-at the end the overlays as a video: an H.264 MP4 (yuv420p, which ordinary players open; encoded with
-PyAV from the `deploy` extra) and / or an animated GIF.
+/ ROS 2 bag read with the `strnet.data.rosbag` converter's reader (the `data` extra) at the control
+rate, each image paired with odometry, or from image timestamps alone when the bag has no odometry
+(the route's poses are then unknown). For every frame the replay writes an overlay PNG (overlay.py)
+and a line of `decisions.jsonl` (one Decision per line), and at the end the overlays as a video: an
+H.264 MP4 (yuv420p, which ordinary players open; encoded with PyAV from the `deploy` extra) and / or
+an animated GIF.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import json
 import os
 import re
 import tempfile
+from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
 from typing import Any, Iterator, Sequence
@@ -32,10 +34,32 @@ def _is_bag(path: Path) -> bool:
     return path.suffix in BAG_SUFFIXES or (path.is_dir() and (path / "metadata.yaml").is_file())
 
 
-def read_bag_route(bag: str | os.PathLike, image_topic: str | None = None, odom_topic: str | None = None, rate: float = 4.0):
-    """A bag -> (frames as (H, W, 3) uint8 list, poses (N, 3) x, y, yaw, timestamps (N,) seconds).
+@dataclass(frozen=True)
+class BagRoute:
+    """A bag sampled at `rate` Hz: frames (H, W, 3) uint8, poses (N, 3) x, y, yaw or None (no odometry),
+    timestamps (N,) seconds of each sample since the first, and the topics and yaw offset used."""
 
-    Without explicit topics the first image / odometry topic of any bag preset present in the bag is used.
+    frames: list[np.ndarray]
+    poses: np.ndarray | None
+    timestamps: np.ndarray
+    image_topic: str
+    odom_topic: str | None
+    ang_offset: float
+    rate: float
+
+
+def read_bag_route(
+    bag: str | os.PathLike,
+    image_topic: str | None = None,
+    odom_topic: str | None = None,
+    rate: float = 4.0,
+    preset: str | None = None,
+) -> BagRoute:
+    """Sample a bag at `rate` Hz into a route.
+
+    Topics: the explicit ones, else the first candidate of `preset` (or of any preset) present in the
+    bag. The yaw offset is the named preset's, else that of the preset whose topics were found. A bag
+    without any odometry is sampled from its image timestamps (poses None), unless `odom_topic` is given.
 
     Raises:
         RuntimeError when the `data` extra (rosbags) is missing; ValueError naming the bag and the topics
@@ -43,26 +67,31 @@ def read_bag_route(bag: str | os.PathLike, image_topic: str | None = None, odom_
     """
     from strnet.data.conversion import SourceSkipped
     from strnet.data.image import decode_image
-    from strnet.data.rosbag import BAG_PRESETS, read_bag
+    from strnet.data.rosbag import read_bag, topic_candidates
 
     if importlib.util.find_spec("rosbags") is None:
         raise RuntimeError(f"{bag}: reading ROS bags needs the rosbags library; install it with pip install 'strnet[data]'")
-    presets = [BAG_PRESETS.get(name) for name in BAG_PRESETS.names()]
-    image_topics = [image_topic] if image_topic else list(dict.fromkeys(t for p in presets for t in p.image_topics))
-    odom_topics = [odom_topic] if odom_topic else list(dict.fromkeys(t for p in presets for t in p.odom_topics))
+    image_topics, odom_topics, ang_offset = topic_candidates(preset, image_topic, odom_topic)
     with tempfile.TemporaryDirectory(prefix="strnet-bag-") as staging:
         try:
-            count, position, yaw = read_bag(Path(bag), image_topics, odom_topics, Path(staging), rate=rate)
+            samples = read_bag(
+                Path(bag), image_topics, odom_topics, Path(staging), rate=rate, ang_offset=ang_offset, require_odom=odom_topic is not None
+            )
         except SourceSkipped as skip:
             # The converter skips such a bag and goes on; here the bag is the whole input, so it is an error.
             raise ValueError(str(skip)) from skip
-        frames = [np.asarray(decode_image(Path(staging) / f"{k}.jpg"), dtype=np.uint8) for k in range(count)]
-    poses = np.concatenate([position, yaw[:, None]], axis=1)
-    return frames, poses, np.arange(count, dtype=np.float64) / rate
+        frames = [np.asarray(decode_image(Path(staging) / f"{k}.jpg"), dtype=np.uint8) for k in range(samples.count)]
+    poses = None if samples.position is None else np.concatenate([samples.position, samples.yaw[:, None]], axis=1)
+    timestamps = (samples.time_ns - samples.time_ns[0]) / 1e9
+    return BagRoute(frames, poses, timestamps, samples.image_topic, samples.odom_topic, samples.ang_offset, float(rate))
 
 
 def iter_frames(
-    source: str | os.PathLike, image_topic: str | None = None, rate: float = 4.0, odom_topic: str | None = None
+    source: str | os.PathLike,
+    image_topic: str | None = None,
+    rate: float = 4.0,
+    odom_topic: str | None = None,
+    preset: str | None = None,
 ) -> Iterator[np.ndarray]:
     """Frames (H, W, 3) uint8 of a folder of numbered images or of a bag (sampled at `rate` Hz), in order."""
     from strnet.data.image import decode_image
@@ -71,8 +100,7 @@ def iter_frames(
     if not path.exists():
         raise FileNotFoundError(f"replay source not found: {path}")
     if _is_bag(path):
-        frames, _, _ = read_bag_route(path, image_topic, odom_topic, rate)
-        yield from frames
+        yield from read_bag_route(path, image_topic, odom_topic, rate, preset).frames
         return
     numbered = sorted((int(m.group(1)), entry) for entry in path.iterdir() if (m := _FRAME_NAME.match(entry.name)))
     if not numbered:
@@ -144,6 +172,7 @@ def run_replay(
     max_frames: int | None = None,
     video: str | None = None,
     odom_topic: str | None = None,
+    preset: str | None = None,
 ) -> dict[str, Any]:
     """Replay `source` through `navigator` (reset with `goal`) and write overlays, JSON lines and videos.
 
@@ -169,7 +198,7 @@ def run_replay(
 
         goal_image = to_rgb_array(goal, "goal image")
     with decisions_path.open("w") as log:
-        for frame in itertools.islice(iter_frames(source, image_topic, navigator.config.robot.frame_rate, odom_topic), max_frames):
+        for frame in itertools.islice(iter_frames(source, image_topic, navigator.config.robot.frame_rate, odom_topic, preset), max_frames):
             decision = navigator.step(frame)
             log.write(json.dumps(decision.to_dict()) + "\n")
             subgoal = goal_image

@@ -6,7 +6,9 @@ bag converter, when that module is installed), or from frames and poses handed o
 nodes are taken every `every_s` seconds, every `every_m` metres of path, or every `every_n` frames.
 
 On disk a topomap is a folder of `0.png ... N-1.png` (the reference layout, which the reference
-`navigate.py` reads too) plus `topomap.yaml` with the source, the spacing rule and the poses when known.
+`navigate.py` reads too) plus `topomap.yaml` with the source, the spacing rule, the poses when known
+and `provenance` (for a bag: the topics read, the yaw offset and the sampling rate; `odom_topic: null`
+when the bag has no odometry and the poses are unknown).
 Reference topomap folders without the YAML load as well.
 """
 
@@ -80,6 +82,7 @@ class Topomap:
     timestamps: np.ndarray | None = None
     source: str = "frames"
     spacing: dict[str, Any] = field(default_factory=dict)
+    provenance: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.images:
@@ -171,14 +174,29 @@ class Topomap:
         every_s: float | None = None,
         every_m: float | None = None,
         every_n: int | None = None,
+        preset: str | None = None,
+        rate: float = 4.0,
     ) -> "Topomap":
-        """A ROS 1 / ROS 2 bag, read with the `strnet.data` bag converter (needs the `data` extra)."""
+        """A ROS 1 / ROS 2 bag sampled at `rate` Hz (`replay.read_bag_route`; needs the `data` extra)."""
         from strnet.deploy.replay import read_bag_route
 
-        frames, poses, timestamps = read_bag_route(bag, image_topic, odom_topic)
+        route = read_bag_route(bag, image_topic, odom_topic, rate, preset)
+        if every_m is not None and route.poses is None:
+            raise ValueError(
+                f"{bag}: every_m (--every-m) spacing needs positions, but the bag has no odometry (no nav_msgs/Odometry "
+                f"messages; images from {route.image_topic}); use every_s or every_n, or record odometry"
+            )
         if every_s is None and every_m is None and every_n is None:
             every_s = 1.0
-        return cls.from_frames(frames, poses, timestamps, every_s, every_m, every_n, source=f"bag:{bag}")
+        topomap = cls.from_frames(route.frames, route.poses, route.timestamps, every_s, every_m, every_n, source=f"bag:{bag}")
+        topomap.provenance = {
+            "image_topic": route.image_topic,
+            "odom_topic": route.odom_topic,
+            "ang_offset": route.ang_offset,
+            "rate": route.rate,
+            "poses": "from odometry" if route.poses is not None else "unknown: the bag has no odometry",
+        }
+        return topomap
 
     # ---------------------------------------------------------------------------------------------
     # Files
@@ -201,6 +219,7 @@ class Topomap:
             "image_size": [int(self.images[0].shape[1]), int(self.images[0].shape[0])],
             "poses": None if self.poses is None else self.poses.round(6).tolist(),
             "timestamps": None if self.timestamps is None else self.timestamps.round(6).tolist(),
+            "provenance": self.provenance,
         }
         tmp = folder / f".{METADATA_FILE}.tmp"
         tmp.write_text(yaml.safe_dump(metadata, sort_keys=False))
@@ -240,4 +259,5 @@ class Topomap:
             timestamps=metadata.get("timestamps"),
             source=metadata.get("source", f"folder:{folder}"),
             spacing=metadata.get("spacing", {}),
+            provenance=metadata.get("provenance", {}),
         )
