@@ -3,9 +3,11 @@
 For STRNet, NoMaD and ViNT (reference configs, randomly initialised weights: the timing does not
 depend on them), in one run:
   reference  the reference computation: the stacked context re-encoded for every candidate node
-             (one batched `encode` over 7 x (c+1) frames), then sampling
+             (one batched `encode` over 7 x (c+1) frames), then the reference's sampling (the
+             condition repeated per trajectory, 10 eager UNet calls)
   cached     strnet's frame-feature cache: one new frame through the observation trunk, the goal
-             trunk once per candidate, the fusion on shared tokens
+             trunk once per candidate, the fusion on shared tokens; then strnet's CachedSampler
+             (FiLM biases once per control step, convolutions as matrix products, traced UNet)
 each with PyTorch and with onnxruntime (graphs from `strnet export onnx`). Ratios are against the
 PyTorch reference of the same architecture in the same run.
 
@@ -27,7 +29,7 @@ def time_steps(navigator, topomap, frames, steps: int) -> list[float]:
     navigator.reset(topomap, start_node=3)  # window 0..6: seven candidate nodes (radius 3)
     for frame in frames[: navigator.backend.context_size]:
         navigator.step(frame)  # fill the context (not timed)
-    times, localise = [], []
+    times, localise, sample = [], [], []
     for i in range(steps + 1):
         frame = frames[(navigator.backend.context_size + i) % len(frames)]
         start = time.perf_counter()
@@ -38,7 +40,8 @@ def time_steps(navigator, topomap, frames, steps: int) -> list[float]:
         if i > 0:  # the first timed step warms up kernels
             times.append(elapsed)
             localise.append(navigator.last_timings["localise"])
-    return times, localise
+            sample.append(navigator.last_timings["sample"])
+    return times, localise, sample
 
 
 def main() -> int:
@@ -79,19 +82,21 @@ def main() -> int:
         for backend_name, backend in backends:
             for mode in ("reference", "cached"):
                 config = NavigatorConfig(radius=3, num_samples=8, mode=mode)
-                times, localise = time_steps(Navigator(backend, config, seed=0), topomap, frames, args.steps)
-                median, local = statistics.median(times) * 1000, statistics.median(localise) * 1000
-                baseline = (median, local) if baseline is None else baseline
-                rows.append((arch, backend_name, mode, median, baseline[0] / median, local, baseline[1] / local))
-                print(f"{arch:7s} {backend_name:12s} {mode:10s} {median:9.1f} ms (localise {local:.1f} ms)", flush=True)
+                timings = time_steps(Navigator(backend, config, seed=0), topomap, frames, args.steps)
+                medians = [statistics.median(values) * 1000 for values in timings]  # step, localise, sample
+                baseline = medians if baseline is None else baseline
+                rows.append((arch, backend_name, mode, [(m, b / m) for m, b in zip(medians, baseline)]))
+                print(f"{arch:7s} {backend_name:12s} {mode:10s} {medians[0]:9.1f} ms (localise {medians[1]:.1f} ms, "
+                      f"sample {medians[2]:.1f} ms)", flush=True)
 
     print()
     print(f"control step = localise over 7 nodes + sample 8 trajectories; median of {args.steps} steps; "
           f"{args.threads} thread(s); {platform.processor() or platform.machine()}, torch {torch.__version__}")
-    print("step = the whole control step; localise = the encoders + distance head over the window (no sampling)")
-    print(f"{'arch':8s}{'backend':13s}{'mode':11s}{'step ms':>9s}{'speed-up':>10s}{'localise ms':>13s}{'speed-up':>10s}")
-    for arch, backend_name, mode, median, ratio, local, local_ratio in rows:
-        print(f"{arch:8s}{backend_name:13s}{mode:11s}{median:9.1f}{ratio:9.2f}x{local:13.1f}{local_ratio:9.2f}x")
+    print("step = the whole control step (frame preparation, the new frame's observation trunk in cached mode, "
+          "localise, sample); localise = the encoders + distance head over the window; sample = 8 trajectories")
+    print(f"{'arch':8s}{'backend':13s}{'mode':11s}" + "".join(f"{name + ' ms':>13s}{'speed-up':>10s}" for name in ("step", "localise", "sample")))
+    for arch, backend_name, mode, cells in rows:
+        print(f"{arch:8s}{backend_name:13s}{mode:11s}" + "".join(f"{ms:13.1f}{ratio:9.2f}x" for ms, ratio in cells))
     return 0
 
 

@@ -3,7 +3,8 @@
 The Navigator works on NumPy arrays and calls a backend for the five model queries of the encoder
 factorisation (DESIGN.md section 3): `encode_observations`, `encode_goals`, `fuse`,
 `predict_distance`, `sample`; plus `encode` (their composition as the reference runs it, one batched
-call over stacked contexts). `OnnxBackend` (onnx_backend.py) has the same methods without PyTorch.
+call over stacked contexts) and `sample_reference` (the sampling as the reference runs it; `sample`
+uses strnet's CachedSampler, sampler.py, which computes the same trajectories faster). `OnnxBackend` (onnx_backend.py) has the same methods without PyTorch.
 """
 
 from __future__ import annotations
@@ -96,6 +97,11 @@ class TorchBackend:
         self.image_size = tuple(int(v) for v in config.image_size)
         self.len_traj_pred = int(config.len_traj_pred)
         self.can_mask_goal = self.arch != "vint"
+        self.sampler = None
+        if hasattr(policy, "noise_pred_net"):
+            from strnet.deploy.sampler import CachedSampler
+
+            self.sampler = CachedSampler(self.policy)
 
     def _in(self, array: np.ndarray):
         return self.torch.from_numpy(np.ascontiguousarray(array)).to(self.device)
@@ -142,5 +148,11 @@ class TorchBackend:
 
     def sample(self, cond: np.ndarray, num_samples: int, generator=None) -> np.ndarray:
         """cond (1, D') -> waypoints (num_samples, L, 2) in normalised units."""
+        if self.sampler is None:  # ViNT predicts its waypoints directly
+            return self.sample_reference(cond, num_samples, generator)
+        return self._out(self.sampler.sample(self._in(cond), num_samples, generator))
+
+    def sample_reference(self, cond: np.ndarray, num_samples: int, generator=None) -> np.ndarray:
+        """`sample` computed as the reference does: the condition repeated per trajectory, eager UNet calls."""
         with self.torch.no_grad():
             return self._out(self.policy.sample_from_cond(self._in(cond), num_samples, generator))[0]

@@ -26,6 +26,9 @@ Reference semantics (visualnav-transformer `deployment/src/navigate.py`, `explor
 - "reference": the reference's single `encode` call on the context stacked once per candidate.
   Batched convolutions round differently from single-frame ones, so "reference" matches the other two
   to float tolerance (about 1e-5), not bit for bit.
+"cached" and "uncached" sample with the backend's `sample` (PyTorch: the CachedSampler of sampler.py,
+FiLM biases once per control step), "reference" with `sample_reference` (the condition repeated per
+trajectory, as the reference runs it); the two agree to float rounding.
 """
 
 from __future__ import annotations
@@ -201,7 +204,8 @@ class Navigator:
                 threshold = config.goal_threshold if config.goal_threshold is not None else config.close_threshold
                 reached = bool(distances[0] < threshold)
         localised = time.perf_counter()
-        samples = self.backend.sample(cond[subgoal_index : subgoal_index + 1], config.num_samples, self.generator)
+        sample = self.backend.sample_reference if config.mode == "reference" else self.backend.sample
+        samples = sample(cond[subgoal_index : subgoal_index + 1], config.num_samples, self.generator)
         self.last_timings = {"localise": localised - started, "sample": time.perf_counter() - localised}
         trajectories = samples * config.robot.metres_per_unit
         return Decision(

@@ -113,6 +113,9 @@ class OnnxBackend:
         deltas = (x + 1) / 2 * (self.action_max - self.action_min) + self.action_min
         return np.cumsum(deltas, axis=-2)
 
+    # The exported noise predictor takes the condition per trajectory, as the reference does.
+    sample_reference = sample
+
 
 def _noise_source(generator: Any) -> Callable[[tuple[int, ...]], np.ndarray]:
     if callable(generator) and not isinstance(generator, np.random.Generator):

@@ -56,7 +56,11 @@ class ConditionalResidualBlock1D(nn.Module):
         self.residual_conv = nn.Conv1d(in_channels, out_channels, 1) if in_channels != out_channels else nn.Identity()
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        out = self.blocks[0](x) + self.cond_encoder(cond)[..., None]
+        return self.forward_biased(x, self.cond_encoder(cond))
+
+    def forward_biased(self, x: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+        """The block with its FiLM bias (B or 1, C_out) = cond_encoder(cond) given."""
+        out = self.blocks[0](x) + bias[..., None]
         return self.blocks[1](out) + self.residual_conv(x)
 
 
@@ -117,19 +121,39 @@ class ConditionalUnet1D(nn.Module):
         )
         self.final_conv = nn.Sequential(Conv1dBlock(down_dims[0], down_dims[0], kernel_size, groups), nn.Conv1d(down_dims[0], input_dim, 1))
 
+    def residual_blocks(self) -> list[ConditionalResidualBlock1D]:
+        """The conditional residual blocks in the order `forward` runs them."""
+        down = [block for first, second, _ in self.down_modules for block in (first, second)]
+        up = [block for first, second, _ in self.up_modules for block in (first, second)]
+        return [*down, *self.mid_modules, *up]
+
+    def film_biases(self, timestep: torch.Tensor, global_cond: torch.Tensor) -> list[torch.Tensor]:
+        """The FiLM bias of every residual block: timestep (B,), global_cond (B, D) -> [(B, C_block)].
+
+        The bias depends only on the diffusion step and the condition, not on the sample, so a
+        sampler can compute it once per (step, condition) instead of once per trajectory.
+        """
+        cond = torch.cat([self.diffusion_step_encoder(timestep), global_cond], dim=-1)
+        return [block.cond_encoder(cond) for block in self.residual_blocks()]
+
     def forward(self, sample: torch.Tensor, timestep: torch.Tensor | int, global_cond: torch.Tensor) -> torch.Tensor:
-        x = sample.transpose(1, 2)
         timestep = torch.as_tensor(timestep, device=sample.device)
         timestep = timestep.reshape(-1).expand(sample.shape[0])
-        cond = torch.cat([self.diffusion_step_encoder(timestep), global_cond], dim=-1)
+        return self.forward_biased(sample, self.film_biases(timestep, global_cond))
+
+    def forward_biased(self, sample: torch.Tensor, biases: list[torch.Tensor]) -> torch.Tensor:
+        """The noise prediction with the blocks' FiLM biases given: sample (B, L, input_dim),
+        biases [(B or 1, C_block)] in `residual_blocks` order."""
+        x = sample.transpose(1, 2)
+        bias = iter(biases)
         skips = []
         for first, second, downsample in self.down_modules:
-            x = second(first(x, cond), cond)
+            x = second.forward_biased(first.forward_biased(x, next(bias)), next(bias))
             skips.append(x)
             x = downsample(x)
         for mid in self.mid_modules:
-            x = mid(x, cond)
+            x = mid.forward_biased(x, next(bias))
         for first, second, upsample in self.up_modules:
             x = torch.cat([x, skips.pop()], dim=1)
-            x = upsample(second(first(x, cond), cond))
+            x = upsample(second.forward_biased(first.forward_biased(x, next(bias)), next(bias)))
         return self.final_conv(x).transpose(1, 2)

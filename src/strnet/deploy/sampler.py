@@ -1,0 +1,110 @@
+"""The deployment sampler: the policy's DDPM sampling (models/diffusion.py), computed for a robot's CPU.
+
+It computes what `NavPolicy.sample_from_cond` computes, with the same generator draws, three ways faster:
+- FiLM cache: a residual block's condition bias depends only on the diffusion step and the condition,
+  and all trajectories of a control step share the condition. The biases of every step are computed
+  once per control step (one batched call per block), not once per trajectory per step as the
+  reference does.
+- Convolutions as matrix products: the UNet's 1-D convolutions run on sequences of 8, 4 and 2
+  positions, where unfolding the input and doing one matrix product is about twice as fast on a CPU
+  as oneDNN's per-call convolution setup.
+- TorchScript: the biased UNet is traced once per batch size, which removes Python dispatch from the
+  ~300 small operations of each of the 10 noise predictions. (`torch.jit.trace` is deprecated from
+  torch 2.13 in favour of torch.compile / torch.export, but both were slower here: torch.compile's
+  CPU code took 42 s to build and ran 1.3x slower than the trace; an exported module runs eagerly.)
+The trajectories equal the reference sampler's to float rounding (tests/test_deploy_sampler.py).
+The traced graph shares the policy's parameters, so it always uses the current weights.
+"""
+
+from __future__ import annotations
+
+import copy
+import warnings
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from strnet.models import diffusion
+
+
+class MatmulConv1d(nn.Module):
+    """An `nn.Conv1d` (zero padding, no dilation or groups) computed as unfold + one matrix product.
+
+    Shares the convolution's parameters: (B, C_in, L) -> (B, C_out, L_out), equal to the convolution.
+    """
+
+    def __init__(self, conv: nn.Conv1d) -> None:
+        super().__init__()
+        if conv.groups != 1 or conv.dilation != (1,) or conv.padding_mode != "zeros" or isinstance(conv.padding, str):
+            raise ValueError(f"MatmulConv1d: unsupported convolution {conv}")
+        self.conv = conv
+        self.kernel_size, self.stride, self.padding = conv.kernel_size[0], conv.stride[0], conv.padding[0]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        columns = F.pad(x, (self.padding, self.padding)).unfold(2, self.kernel_size, self.stride)  # (B, C, L', k)
+        columns = columns.permute(0, 2, 1, 3).flatten(2)  # (B, L', C k), channel-major like the weight
+        weight = self.conv.weight.flatten(1)  # (C_out, C k)
+        return F.linear(columns, weight, self.conv.bias).transpose(1, 2)
+
+
+class _BiasedUnet(nn.Module):
+    """`forward_biased` of a UNet as a module's forward, for tracing."""
+
+    def __init__(self, unet: nn.Module) -> None:
+        super().__init__()
+        self.unet = unet
+
+    def forward(self, sample: torch.Tensor, biases: list[torch.Tensor]) -> torch.Tensor:
+        return self.unet.forward_biased(sample, biases)
+
+
+def matmul_unet(unet: nn.Module) -> nn.Module:
+    """A copy of the UNet's module tree whose Conv1d layers are MatmulConv1d; parameters are shared."""
+    shared = {id(tensor): tensor for tensor in [*unet.parameters(), *unet.buffers()]}
+    clone = copy.deepcopy(unet, memo=shared)
+    for parent in list(clone.modules()):
+        for name, child in parent.named_children():
+            if type(child) is nn.Conv1d:
+                setattr(parent, name, MatmulConv1d(child))
+    return clone.eval()
+
+
+class CachedSampler:
+    """DDPM sampling of a NavPolicy's trajectories from one condition, for deployment."""
+
+    def __init__(self, policy: nn.Module) -> None:
+        self.policy = policy
+        self.unet = matmul_unet(policy.noise_pred_net)
+        self._graphs: dict[tuple[int, torch.device], torch.jit.ScriptModule] = {}
+
+    def _graph(self, sample: torch.Tensor, biases: list[torch.Tensor]):
+        """The traced biased UNet for this batch size and device (traced on first use)."""
+        key = (sample.shape[0], sample.device)
+        if key not in self._graphs:
+            with warnings.catch_warnings():
+                # GroupNorm's batch-size check becomes a constant: right, as each batch size gets its own trace.
+                warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                self._graphs[key] = torch.jit.trace(_BiasedUnet(self.unet), (sample, biases), check_trace=False)
+        return self._graphs[key]
+
+    @torch.no_grad()
+    def sample(self, cond: torch.Tensor, num_samples: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """cond (1, D) -> waypoints (num_samples, L, 2), as `policy.sample_from_cond(cond, num_samples)[0]`."""
+        if cond.shape[0] != 1:
+            raise ValueError(f"CachedSampler.sample: cond must be (1, D), got {tuple(cond.shape)}")
+        policy, scheduler = self.policy, self.policy.noise_scheduler
+        shape = (num_samples, policy.config.len_traj_pred, 2)
+        gen_device = generator.device if generator is not None else cond.device
+        x = torch.randn(shape, generator=generator, device=gen_device, dtype=cond.dtype).to(cond.device)
+        timesteps = scheduler.timesteps.to(cond.device)
+        biases = self.unet.film_biases(timesteps, cond.expand(len(timesteps), -1))  # [(T, C)]
+        row = {int(t): i for i, t in enumerate(scheduler.timesteps)}
+        graph = self._graph(x, [b[:1] for b in biases])
+
+        def noise_fn(sample: torch.Tensor, t: torch.Tensor, _cond: torch.Tensor) -> torch.Tensor:
+            i = row[int(t)]
+            return graph(sample, [b[i : i + 1] for b in biases])
+
+        normalized = diffusion.ddpm_sample(noise_fn, cond, x, scheduler, generator)
+        return policy.waypoints_from_normalized(normalized)
