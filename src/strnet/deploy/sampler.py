@@ -6,12 +6,13 @@ It computes what `NavPolicy.sample_from_cond` computes, with the same generator 
   once per control step (one batched call per block), not once per trajectory per step as the
   reference does.
 - Convolutions as matrix products: the UNet's 1-D convolutions run on sequences of 8, 4 and 2
-  positions, where unfolding the input and doing one matrix product is about twice as fast on a CPU
-  as oneDNN's per-call convolution setup.
+  positions, where oneDNN's per-call convolution setup costs more than the arithmetic; unfolding the
+  input and doing one matrix product skips it.
 - TorchScript: the biased UNet is traced once per batch size, which removes Python dispatch from the
-  ~300 small operations of each of the 10 noise predictions. (`torch.jit.trace` is deprecated from
-  torch 2.13 in favour of torch.compile / torch.export, but both were slower here: torch.compile's
-  CPU code took 42 s to build and ran 1.3x slower than the trace; an exported module runs eagerly.)
+  ~300 small operations of each of the 10 noise predictions. (`torch.jit.trace` is deprecated in
+  torch 2.13 in favour of torch.compile / torch.export; on CPU, torch.compile takes tens of seconds
+  to build and did not run faster than the trace, and an exported module runs eagerly.)
+`benchmarks/control_step.py` times it ("sample") against the reference sampler.
 The trajectories equal the reference sampler's to float rounding (tests/test_deploy_sampler.py).
 The traced graph shares the policy's parameters, so it always uses the current weights.
 """
