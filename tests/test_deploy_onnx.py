@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -34,15 +36,20 @@ def test_every_graph_matches_torch(exported):
     calls = {
         "obs_trunk": policy.encode_observations, "goal_trunk": policy.encode_goals, "fusion": policy.fuse,
         "noise_predictor": policy.predict_noise, "distance_head": policy.predict_distance,
+        "film_biases": lambda t, cond: policy.noise_pred_net.film_biases(t, cond),
+        "noise_predictor_biased": lambda sample, *biases: policy.noise_pred_net.forward_biased(sample, list(biases)),
     }
     assert set(backend.sessions) == set(calls)
     for batch in (1, 3):  # exported with batch 2: the batch axis is dynamic
         for name, inputs in example_inputs(policy, batch).items():
             with torch.no_grad():
-                expected = calls[name](*inputs.values()).numpy()
-            got = backend.run(name, **{k: v.numpy() for k, v in inputs.items()})
-            assert got.shape == expected.shape, name
-            np.testing.assert_allclose(got, expected, atol=1e-4, err_msg=name)
+                expected = calls[name](*inputs.values())
+            expected = [e.numpy() for e in expected] if isinstance(expected, list) else [expected.numpy()]
+            got = backend.sessions[name].run(None, {k: v.numpy() for k, v in inputs.items()})
+            assert len(got) == len(expected), name
+            for g, e in zip(got, expected):
+                assert g.shape == e.shape, name
+                np.testing.assert_allclose(g, e, atol=1e-4, err_msg=name)
 
 
 def test_numpy_ddpm_sampler_matches_torch(exported):
@@ -50,9 +57,19 @@ def test_numpy_ddpm_sampler_matches_torch(exported):
     cond = torch.randn(1, 256, generator=torch.Generator().manual_seed(3))
     expected = policy.sample_from_cond(cond, 4, torch.Generator().manual_seed(5))[0].numpy()
     # Feed the onnxruntime sampler the same noise draws as PyTorch's (x_T, then one per step t > 0).
-    noise_generator = torch.Generator().manual_seed(5)
-    got = backend.sample(cond.numpy(), 4, lambda shape: torch.randn(shape, generator=noise_generator).numpy())
-    np.testing.assert_allclose(got, expected, atol=1e-4)
+    for sample in (backend.sample, backend.sample_reference):  # FiLM graphs, and the per-trajectory noise predictor
+        noise_generator = torch.Generator().manual_seed(5)
+        got = sample(cond.numpy(), 4, lambda shape: torch.randn(shape, generator=noise_generator).numpy())
+        np.testing.assert_allclose(got, expected, atol=1e-4)
+
+
+def test_folder_without_film_graphs_samples_the_reference_way(exported):
+    _, backend = exported
+    older = copy.copy(backend)  # an export from before the FiLM graphs existed
+    older.sessions = {k: v for k, v in backend.sessions.items() if k not in ("film_biases", "noise_predictor_biased")}
+    cond = np.random.default_rng(0).standard_normal((1, 256)).astype(np.float32)
+    got = older.sample(cond, 3, np.random.default_rng(1))
+    np.testing.assert_array_equal(got, backend.sample_reference(cond, 3, np.random.default_rng(1)))
 
 
 def test_onnx_navigator_localises_like_torch(exported):

@@ -98,23 +98,49 @@ class OnnxBackend:
         return np.random.default_rng(seed)
 
     def sample(self, cond: np.ndarray, num_samples: int, generator: Any = None) -> np.ndarray:
-        """cond (1, D') -> waypoints (num_samples, L, 2) in normalised units."""
+        """cond (1, D') -> waypoints (num_samples, L, 2) in normalised units.
+
+        With the FiLM graphs of the export (`film_biases`, `noise_predictor_biased`), the biases are
+        computed once for all steps, as strnet's PyTorch sampler does; folders exported without them
+        sample the reference way.
+        """
         if self.arch == "vint":
             positions = self.run("action_head", cond=cond.astype(np.float32))[0, :, :2]
             return np.repeat(positions[None], num_samples, axis=0)
+        if "film_biases" not in self.sessions:
+            return self.sample_reference(cond, num_samples, generator)
+        timesteps = np.asarray(self.timesteps, dtype=np.int64)
+        conds = np.repeat(cond.astype(np.float32), len(timesteps), axis=0)
+        biases = self.sessions["film_biases"].run(None, {"timestep": timesteps, "cond": conds})  # [(T, C_i)]
+
+        def noise_fn(x: np.ndarray, i: int) -> np.ndarray:
+            return self.run("noise_predictor_biased", sample=x, **{f"bias_{j}": b[i : i + 1] for j, b in enumerate(biases)})
+
+        return self._ddpm(noise_fn, num_samples, generator)
+
+    def sample_reference(self, cond: np.ndarray, num_samples: int, generator: Any = None) -> np.ndarray:
+        """`sample` computed as the reference does: the condition repeated per trajectory at every step."""
+        if self.arch == "vint":
+            return self.sample(cond, num_samples, generator)
+        conds = np.repeat(cond.astype(np.float32), num_samples, axis=0)
+
+        def noise_fn(x: np.ndarray, i: int) -> np.ndarray:
+            timestep = np.full((num_samples,), self.timesteps[i], dtype=np.int64)
+            return self.run("noise_predictor", sample=x, timestep=timestep, cond=conds)
+
+        return self._ddpm(noise_fn, num_samples, generator)
+
+    def _ddpm(self, noise_fn: Callable[[np.ndarray, int], np.ndarray], num_samples: int, generator: Any) -> np.ndarray:
+        """The reverse diffusion with `noise_fn(x, step index)`; x_T, then one noise draw per step t > 0."""
         noise = _noise_source(generator)
         shape = (num_samples, self.len_traj_pred, 2)
-        conds = np.repeat(cond.astype(np.float32), num_samples, axis=0)
         x = noise(shape)
         for i, t in enumerate(self.timesteps):
-            eps = self.run("noise_predictor", sample=x, timestep=np.full((num_samples,), t, dtype=np.int64), cond=conds)
+            eps = noise_fn(x, i)
             prev_t = self.timesteps[i + 1] if i + 1 < len(self.timesteps) else -1
             x = ddpm_step(eps, t, prev_t, x, self.alphas_cumprod, noise(shape) if t > 0 else None)
         deltas = (x + 1) / 2 * (self.action_max - self.action_min) + self.action_min
         return np.cumsum(deltas, axis=-2)
-
-    # The exported noise predictor takes the condition per trajectory, as the reference does.
-    sample_reference = sample
 
 
 def _noise_source(generator: Any) -> Callable[[tuple[int, ...]], np.ndarray]:

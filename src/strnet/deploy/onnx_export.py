@@ -5,11 +5,17 @@
   goal_trunk.onnx      current (B, 3, H, W), goal (B, 3, H, W)     -> goal_tokens (B, D)
   fusion.onnx          obs_tokens (B, c+1, D), goal_tokens (B, D) [, goal_mask (B,) int64] -> cond (B, D')
   noise_predictor.onnx sample (B, L, 2), timestep (B,) int64, cond (B, D) -> noise (B, L, 2)   (NoMaD, STRNet)
+  film_biases.onnx     timestep (T,) int64, cond (T, D) -> bias_0 .. bias_{n-1} (T, C_i)      (NoMaD, STRNet)
+  noise_predictor_biased.onnx  sample (B, L, 2), bias_0 .. bias_{n-1} (1, C_i) -> noise       (NoMaD, STRNet)
   action_head.onnx     cond (B, 32) -> waypoints (B, L, 2 or 4)                               (ViNT)
   distance_head.onnx   cond (B, D') -> distance (B, 1)
 and `strnet_onnx.yaml` with the policy config, the action range and the DDPM schedule, so that the
 onnxruntime backend (onnx_backend.py) can sample without PyTorch. The EfficientNet trunks switch to
 plain swish first (`export_friendly`, numerically identical). ViNT's fusion has no mask input.
+The last two split the noise predictor as strnet's deployment sampler does (sampler.py): the FiLM
+biases of the UNet's residual blocks once per control step, then the UNet with its 1-D convolutions
+as matrix products; the onnxruntime backend samples with them and keeps `noise_predictor` for
+`sample_reference`.
 """
 
 from __future__ import annotations
@@ -94,6 +100,24 @@ def _wrappers(policy):
         def forward(self, sample: torch.Tensor, timestep: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
             return self.policy.predict_noise(sample, timestep, cond)
 
+    class FilmBiases(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.policy = policy
+
+        def forward(self, timestep: torch.Tensor, cond: torch.Tensor) -> tuple[torch.Tensor, ...]:
+            return tuple(self.policy.noise_pred_net.film_biases(timestep, cond))
+
+    class BiasedNoisePredictor(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            from strnet.deploy.sampler import matmul_unet
+
+            self.unet = matmul_unet(policy.noise_pred_net)
+
+        def forward(self, sample: torch.Tensor, biases: list[torch.Tensor]) -> torch.Tensor:
+            return self.unet.forward_biased(sample, biases)
+
     class ActionHead(nn.Module):
         def __init__(self) -> None:
             super().__init__()
@@ -110,7 +134,11 @@ def _wrappers(policy):
         def forward(self, cond: torch.Tensor) -> torch.Tensor:
             return self.policy.predict_distance(cond)
 
-    return ObsTrunk(), GoalTrunk(), Fusion(), NoisePredictor(), ActionHead(), DistanceHead()
+    return {
+        "obs_trunk": ObsTrunk(), "goal_trunk": GoalTrunk(), "fusion": Fusion(), "distance_head": DistanceHead(),
+        **({"action_head": ActionHead()} if policy.arch == "vint" else
+           {"noise_predictor": NoisePredictor(), "film_biases": FilmBiases(), "noise_predictor_biased": BiasedNoisePredictor()}),
+    }
 
 
 @contextlib.contextmanager
@@ -158,7 +186,16 @@ def example_inputs(policy, batch: int = 2) -> dict[str, dict[str, Any]]:
             "timestep": torch.arange(batch, dtype=torch.int64) % config.num_diffusion_iters,
             "cond": torch.randn(batch, cond_dim, generator=g),
         }
+        inputs["film_biases"] = {k: inputs["noise_predictor"][k] for k in ("timestep", "cond")}
+        with torch.no_grad():
+            biases = policy.noise_pred_net.film_biases(torch.zeros(1, dtype=torch.int64), torch.randn(1, cond_dim, generator=g))
+        inputs["noise_predictor_biased"] = {"sample": inputs["noise_predictor"]["sample"], **bias_inputs(biases)}
     return inputs
+
+
+def bias_inputs(biases) -> dict[str, Any]:
+    """The FiLM biases [(1, C_i)] as the named inputs bias_0 .. of `noise_predictor_biased`."""
+    return {f"bias_{i}": bias for i, bias in enumerate(biases)}
 
 
 def export_onnx(policy, out_dir: str | os.PathLike, optimize: bool = True) -> dict[str, Path]:
@@ -177,22 +214,26 @@ def export_onnx(policy, out_dir: str | os.PathLike, optimize: bool = True) -> di
     policy = copy.deepcopy(policy).cpu().eval()
     for trunk in (policy.obs_encoder, policy.goal_encoder) if policy.arch == "vint" else (policy.vision_encoder.obs_encoder, policy.vision_encoder.goal_encoder):
         trunk.export_friendly()
-    obs, goal, fusion, noise, actions, distance = _wrappers(policy)
-    modules = {"obs_trunk": obs, "goal_trunk": goal, "fusion": fusion, "distance_head": distance}
-    modules.update({"action_head": actions} if policy.arch == "vint" else {"noise_predictor": noise})
-    outputs = {"obs_trunk": "obs_tokens", "goal_trunk": "goal_tokens", "fusion": "cond", "noise_predictor": "noise", "action_head": "waypoints", "distance_head": "distance"}
+    modules = _wrappers(policy)
+    outputs = {"obs_trunk": ["obs_tokens"], "goal_trunk": ["goal_tokens"], "fusion": ["cond"], "noise_predictor": ["noise"],
+               "noise_predictor_biased": ["noise"], "action_head": ["waypoints"], "distance_head": ["distance"]}
     inputs = example_inputs(policy)
     paths: dict[str, Path] = {}
     for name, module in modules.items():
         args = inputs[name]
         path = out_dir / f"{name}.onnx"
         batch = torch.export.Dim("batch", min=1, max=4096)
-        dynamic = {key: {0: batch} for key in args}
+        arguments, dynamic = tuple(args.values()), tuple({0: batch} for _ in args)
+        if name == "film_biases":
+            outputs[name] = [f"bias_{i}" for i in range(len(policy.noise_pred_net.residual_blocks()))]
+        if name == "noise_predictor_biased":
+            # One sample batch; the biases stay (1, C_i) and broadcast over it.
+            arguments, dynamic = (args["sample"], list(arguments[1:])), ({0: batch}, [None] * (len(args) - 1))
         # The dynamo exporter: the TorchScript one cannot keep STRNet's pooling and roll sizes static
         # under a dynamic batch axis.
         with torch.no_grad(), _exportable_strnet_pooling(), _quiet():
             torch.onnx.export(
-                module, tuple(args.values()), str(path), input_names=list(args), output_names=[outputs[name]],
+                module, arguments, str(path), input_names=list(args), output_names=outputs[name],
                 dynamic_shapes=dynamic, opset_version=OPSET, dynamo=True, external_data=False, optimize=optimize,
             )
         paths[name] = path
