@@ -28,7 +28,9 @@ DATASET = "quickstart_sim"
 @dataclass(frozen=True)
 class QuickstartBudget:
     scenes: int = 16
-    image_size: tuple[int, int] = (64, 64)
+    # 32x32 rather than 64x64: ~1.5x the optimiser steps in the same minutes (~225 vs ~150 STRNet steps),
+    # which lowered the validation action MSE more than the finer images helped.
+    image_size: tuple[int, int] = (32, 32)
     train_minutes: float = 4.0
     batch_size: int = 16
     episodes: int = 5
@@ -53,22 +55,27 @@ def training_config(arch: str, data_dir: Path, budget: QuickstartBudget) -> dict
         "batch_size": budget.batch_size,
         "epochs": 1000,  # the time budget ends the run
         "max_minutes": budget.train_minutes,
-        "lr": 3e-4,
+        # A few hundred steps, not the reference's days: a higher lr than its 1e-4, and a warm-up of a
+        # tenth of an epoch (~15 steps). A one-epoch warm-up lasted the whole 4-minute run.
+        "lr": 1e-3,
         "optimizer": "adamw",
         "scheduler": "cosine",
         "warmup": True,
-        "warmup_epochs": 1,
+        "warmup_epochs": 0.1,
+        # The reference EMA (power 0.75) averages over the last ~50 of ~200 steps and lagged the live
+        # weights in these short runs; power 0.5 averages over ~15.
+        "ema_power": 0.5,
         "num_workers": 0,  # a worker process would compete with the two training threads on a laptop CPU
         "context_size": 3,
         "len_traj_pred": 8,
         "image_size": list(budget.image_size),
         "goal_mask_prob": 0.5,
-        "alpha": 1e-4,
+        "alpha": 1e-4,  # 0.1 and 0.5 were tried: no better distance MSE, worse action MSE
         "distance": {"min_dist_cat": 0, "max_dist_cat": 20},
         "action": {"min_dist_cat": 3, "max_dist_cat": 20},
         "print_log_freq": 10,
         "image_log_freq": 0,
-        "eval_freq": 1,
+        "eval_freq": 1000,  # validate once, at the end of the time budget (an epoch-end pass costs training time)
         "datasets": {
             DATASET: {
                 "data_folder": str(data_dir / DATASET),
