@@ -30,6 +30,16 @@ def test_training_run_folder_keeps_every_weight(tmp_path):
         load_policy(tmp_path, context_size=1)
 
 
+def test_run_trained_without_ema_deploys_its_live_weights(tmp_path):
+    from strnet.training.checkpoint import save_checkpoint as save_training_checkpoint
+
+    policy = tiny_policy("nomad")
+    weights = {k: v.contiguous() for k, v in policy.state_dict().items()}
+    save_training_checkpoint(tmp_path, 2, weights, None, {"step": 2}, "model_type: nomad\nema: false\n", policy.config.to_dict())
+    loaded = load_policy(tmp_path)
+    assert all(torch.equal(loaded.state_dict()[k], v) for k, v in weights.items())
+
+
 def test_reference_file_with_config_and_mismatch(tmp_path):
     checkpoint = save_checkpoint(tiny_policy("nomad"), tmp_path / "ckpt")
     assert load_policy(checkpoint).arch == "nomad"

@@ -30,13 +30,14 @@ def load_policy(checkpoint: str | os.PathLike, config: str | os.PathLike | None 
 
     checkpoint = Path(checkpoint)
     if _is_training_output(checkpoint):
-        # A strnet run folder (its latest checkpoint), checkpoint folder or weights file: EMA weights,
-        # with the policy config stored in the checkpoint itself.
+        # A strnet run folder (its latest checkpoint), checkpoint folder or weights file: the EMA
+        # weights (the live ones for a run trained with ema: false), with the policy config stored in
+        # the checkpoint itself.
         from strnet.training.export import load_trained_policy
 
         if config is not None or overrides:
             raise ValueError(f"{checkpoint} is a strnet training checkpoint; its config is stored with it and cannot be overridden")
-        return load_trained_policy(checkpoint)[0]
+        return load_trained_policy(checkpoint, ema=None)[0]
     if checkpoint.is_dir():
         candidates = sorted(p for p in checkpoint.iterdir() if p.suffix in (".pth", ".pt", ".safetensors"))
         if len(candidates) != 1:

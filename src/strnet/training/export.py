@@ -19,13 +19,19 @@ from strnet.models.policy import build_policy_from_config
 from strnet.training import checkpoint as ckpt
 
 
-def load_trained_policy(path: str | Path, ema: bool = True) -> tuple[nn.Module, dict]:
-    """-> (eval-mode policy, {"step", "weights", "source"})."""
+def load_trained_policy(path: str | Path, ema: bool | None = True) -> tuple[nn.Module, dict]:
+    """-> (eval-mode policy, {"step", "weights", "source"}).
+
+    ema: True the EMA weights (an error when the run trained with ema: false), False the live weights,
+    None the EMA weights when the checkpoint has them, else the live ones (what deployment loads).
+    """
     path = Path(path)
     if path.is_file():
         weights_file = path
     else:
         folder = ckpt.resolve_checkpoint(path)
+        if ema is None:
+            ema = (folder / ckpt.EMA_FILE).is_file()
         weights_file = folder / (ckpt.EMA_FILE if ema else ckpt.MODEL_FILE)
         if ema and not weights_file.is_file():
             raise ckpt.CheckpointNotFound(f"{folder}: no {ckpt.EMA_FILE} (the run trained with ema: false); use the live weights instead")
