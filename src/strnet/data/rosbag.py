@@ -168,13 +168,16 @@ class BagSamples:
     odometry, None when the bag was read without odometry (`odom_topic` None).
     """
 
-    count: int
     time_ns: np.ndarray
     position: np.ndarray | None
     yaw: np.ndarray | None
     image_topic: str
     odom_topic: str | None
     ang_offset: float
+
+    @property
+    def count(self) -> int:
+        return len(self.time_ns)
 
 
 def read_bag(
@@ -255,12 +258,12 @@ def read_bag(
         raise SourceSkipped(f"{path}: no sample had {paired} (the first sample comes {1 / rate:g} s after the bag starts)")
     time_ns = np.asarray(times, dtype=np.int64)
     if odom_topic is None:
-        return BagSamples(len(times), time_ns, None, None, image_topic, None, offset)
+        return BagSamples(time_ns, None, None, image_topic, None, offset)
     position, yaw = np.asarray(positions, dtype=np.float64), np.asarray(yaws, dtype=np.float64)
     bad = ~(np.isfinite(position).all(axis=1) & np.isfinite(yaw))
     if bad.any():
         raise SourceSkipped(f"{path}: non-finite odometry at sample {int(np.argmax(bad))} on {odom_topic}")
-    return BagSamples(len(times), time_ns, position, yaw, image_topic, odom_topic, offset)
+    return BagSamples(time_ns, position, yaw, image_topic, odom_topic, offset)
 
 
 def find_bags(paths: Sequence[str | os.PathLike]) -> list[Path]:

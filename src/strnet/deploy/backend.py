@@ -4,7 +4,8 @@ The Navigator works on NumPy arrays and calls a backend for the five model queri
 factorisation (DESIGN.md section 3): `encode_observations`, `encode_goals`, `fuse`,
 `predict_distance`, `sample`; plus `encode` (their composition as the reference runs it, one batched
 call over stacked contexts) and `sample_reference` (the sampling as the reference runs it; `sample`
-uses strnet's CachedSampler, sampler.py, which computes the same trajectories faster). `OnnxBackend` (onnx_backend.py) has the same methods without PyTorch.
+uses strnet's CachedSampler, sampler.py, which computes the same trajectories faster).
+`OnnxBackend` (onnx_backend.py) has the same methods without PyTorch.
 """
 
 from __future__ import annotations

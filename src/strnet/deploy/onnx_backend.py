@@ -14,7 +14,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from strnet.deploy.onnx_export import METADATA_FILE
+from strnet.deploy.onnx_export import METADATA_FILE, bias_inputs
 
 
 def ddpm_step(eps: np.ndarray, t: int, prev_t: int, x: np.ndarray, alphas_cumprod: np.ndarray, noise: np.ndarray | None) -> np.ndarray:
@@ -114,7 +114,7 @@ class OnnxBackend:
         biases = self.sessions["film_biases"].run(None, {"timestep": timesteps, "cond": conds})  # [(T, C_i)]
 
         def noise_fn(x: np.ndarray, i: int) -> np.ndarray:
-            return self.run("noise_predictor_biased", sample=x, **{f"bias_{j}": b[i : i + 1] for j, b in enumerate(biases)})
+            return self.run("noise_predictor_biased", sample=x, **bias_inputs(b[i : i + 1] for b in biases))
 
         return self._ddpm(noise_fn, num_samples, generator)
 

@@ -194,7 +194,8 @@ def example_inputs(policy, batch: int = 2) -> dict[str, dict[str, Any]]:
 
 
 def bias_inputs(biases) -> dict[str, Any]:
-    """The FiLM biases [(1, C_i)] as the named inputs bias_0 .. of `noise_predictor_biased`."""
+    """The FiLM biases [(1, C_i)] as the named inputs bias_0 .. of `noise_predictor_biased` (and the
+    named outputs of `film_biases`)."""
     return {f"bias_{i}": bias for i, bias in enumerate(biases)}
 
 
@@ -225,7 +226,7 @@ def export_onnx(policy, out_dir: str | os.PathLike, optimize: bool = True) -> di
         batch = torch.export.Dim("batch", min=1, max=4096)
         arguments, dynamic = tuple(args.values()), tuple({0: batch} for _ in args)
         if name == "film_biases":
-            outputs[name] = [f"bias_{i}" for i in range(len(policy.noise_pred_net.residual_blocks()))]
+            outputs[name] = list(bias_inputs(policy.noise_pred_net.residual_blocks()))
         if name == "noise_predictor_biased":
             # One sample batch; the biases stay (1, C_i) and broadcast over it.
             arguments, dynamic = (args["sample"], list(arguments[1:])), ({0: batch}, [None] * (len(args) - 1))

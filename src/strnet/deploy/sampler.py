@@ -26,7 +26,6 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from strnet.models import diffusion
 
 
 class MatmulConv1d(nn.Module):
@@ -94,18 +93,14 @@ class CachedSampler:
         """cond (1, D) -> waypoints (num_samples, L, 2), as `policy.sample_from_cond(cond, num_samples)[0]`."""
         if cond.shape[0] != 1:
             raise ValueError(f"CachedSampler.sample: cond must be (1, D), got {tuple(cond.shape)}")
-        policy, scheduler = self.policy, self.policy.noise_scheduler
-        shape = (num_samples, policy.config.len_traj_pred, 2)
-        gen_device = generator.device if generator is not None else cond.device
-        x = torch.randn(shape, generator=generator, device=gen_device, dtype=cond.dtype).to(cond.device)
+        scheduler = self.policy.noise_scheduler
         timesteps = scheduler.timesteps.to(cond.device)
         biases = self.unet.film_biases(timesteps, cond.expand(len(timesteps), -1))  # [(T, C)]
         row = {int(t): i for i, t in enumerate(scheduler.timesteps)}
-        graph = self._graph(x, [b[:1] for b in biases])
 
         def noise_fn(sample: torch.Tensor, t: torch.Tensor, _cond: torch.Tensor) -> torch.Tensor:
             i = row[int(t)]
-            return graph(sample, [b[i : i + 1] for b in biases])
+            step_biases = [b[i : i + 1] for b in biases]
+            return self._graph(sample, step_biases)(sample, step_biases)
 
-        normalized = diffusion.ddpm_sample(noise_fn, cond, x, scheduler, generator)
-        return policy.waypoints_from_normalized(normalized)
+        return self.policy.sample_from_cond(cond, num_samples, generator, noise_fn=noise_fn)[0]

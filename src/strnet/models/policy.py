@@ -103,15 +103,23 @@ class NavPolicy(SamplingMixin, nn.Module):
 
     @torch.no_grad()
     def sample_from_cond(
-        self, cond: torch.Tensor, num_samples: int = 8, generator: torch.Generator | None = None
+        self,
+        cond: torch.Tensor,
+        num_samples: int = 8,
+        generator: torch.Generator | None = None,
+        noise_fn: diffusion.NoiseFn | None = None,
     ) -> torch.Tensor:
-        """cond (B, D) -> waypoints (B, num_samples, L, 2) by DDPM sampling."""
+        """cond (B, D) -> waypoints (B, num_samples, L, 2) by DDPM sampling.
+
+        `noise_fn(x, t, cond)` replaces `predict_noise` (the deployment sampler passes one that computes
+        the same noise faster).
+        """
         b = cond.shape[0]
         cond = cond.repeat_interleave(num_samples, dim=0)
         shape = (b * num_samples, self.config.len_traj_pred, 2)
         gen_device = generator.device if generator is not None else cond.device
         x = torch.randn(shape, generator=generator, device=gen_device, dtype=cond.dtype).to(cond.device)
-        normalized = diffusion.ddpm_sample(self.predict_noise, cond, x, self.noise_scheduler, generator)
+        normalized = diffusion.ddpm_sample(noise_fn or self.predict_noise, cond, x, self.noise_scheduler, generator)
         return self.waypoints_from_normalized(normalized).reshape(b, num_samples, *shape[1:])
 
 
