@@ -1,4 +1,9 @@
-"""Shared test helpers: where the golden fixtures live, small seeded inputs."""
+"""Shared test helpers: test threads, test data, and the optional large golden files.
+
+The golden fixtures the suite needs ship with the package (`strnet/models/golden_fixtures`, read by
+`strnet.models.golden`). The large first-round golden files (full weights and images) are an optional
+extra check: the tests that read them run only when STRNET_FIXTURES names their folder.
+"""
 
 from __future__ import annotations
 
@@ -13,20 +18,22 @@ import torch  # noqa: E402
 # One intra-op thread: the suite's models are small, and the simulator's software renderer (Mesa
 # llvmpipe) runs threads of its own; two OpenMP threads on two cores shared with it made single-frame
 # inference tens of times slower. STRNET_TEST_THREADS changes it.
-DEFAULT_THREADS = torch.get_num_threads()
 torch.set_num_threads(int(os.environ.get("STRNET_TEST_THREADS", "1")))
 
-FIXTURES = Path(os.environ.get("STRNET_FIXTURES", Path(__file__).resolve().parents[2] / "shared" / "fixtures"))
 TEST_DATA = Path(__file__).resolve().parent / "data"
+LARGE_FIXTURE_FILES = ("strnet_golden.safetensors", "strnet_sample_trace.safetensors", "nomad_golden.safetensors", "nomad_sample_trace.safetensors")
 
 
 @pytest.fixture(scope="session")
-def fixtures_dir() -> Path:
-    if not (FIXTURES / "strnet_golden.safetensors").is_file():
-        raise FileNotFoundError(
-            f"golden fixtures not found in {FIXTURES}; set STRNET_FIXTURES to the shared/fixtures folder"
-        )
-    return FIXTURES
+def large_fixtures_dir() -> Path:
+    """The folder of the large golden files; skipped unless STRNET_FIXTURES is set, an error if it lacks them."""
+    folder = os.environ.get("STRNET_FIXTURES")
+    if not folder:
+        pytest.skip("optional extra check on the large golden files: set STRNET_FIXTURES to their folder")
+    missing = [name for name in LARGE_FIXTURE_FILES if not (Path(folder) / name).is_file()]
+    if missing:
+        raise FileNotFoundError(f"STRNET_FIXTURES={folder} lacks {missing}; unset it to run without the large files")
+    return Path(folder)
 
 
 def load_golden(fixtures_dir: Path, name: str) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
@@ -41,3 +48,23 @@ def load_golden(fixtures_dir: Path, name: str) -> tuple[dict[str, torch.Tensor],
     }
     rest = {k: v for k, v in data.items() if not k.startswith("state_dict.")}
     return state, rest
+
+
+@pytest.fixture(scope="session")
+def golden_case():
+    """name -> (policy with the fixture's regenerated weights, regenerated inputs, the file), loaded once.
+
+    A test that changes the policy must put it back.
+    """
+    from strnet.models import golden
+
+    cache: dict[str, tuple] = {}
+
+    def load(name: str):
+        if name not in cache:
+            fixture = golden.read_golden(name)
+            policy, inputs = golden.load_golden_policy(fixture)
+            cache[name] = (policy, inputs, fixture)
+        return cache[name]
+
+    return load

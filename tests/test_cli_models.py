@@ -24,3 +24,21 @@ def test_models_table_prints_timing(capsys):
     out = capsys.readouterr().out
     assert "| strnet | 9,264,898 | 3,849,538 | 17,505 | 13,131,941 | 15,693,941 |" in out
     assert "control step (ms)" in out
+
+
+def test_models_selftest_checks_every_shipped_fixture(capsys):
+    assert main(["models", "--selftest"]) == 0
+    out = capsys.readouterr().out
+    for name in ("strnet_default", "strnet_trace", "nomad_default", "nomad_trace", "vint_default"):
+        assert f"{name}: ok" in out
+    assert "All outputs match." in out
+
+
+def test_models_selftest_fails_on_a_difference(capsys, monkeypatch):
+    from strnet.models import golden
+
+    bad = {"strnet_default": [golden.Comparison("output.vision_encoder", max_abs=0.3, share=2500.0)]}
+    monkeypatch.setattr(golden, "selftest", lambda: bad)
+    assert main(["models", "--selftest"]) == 1
+    out = capsys.readouterr().out
+    assert "strnet_default: FAIL" in out and "output.vision_encoder: max |ours - reference| 0.3, 2500.0 times the tolerance" in out

@@ -4,11 +4,8 @@ from __future__ import annotations
 
 import pytest
 import torch
-from conftest import load_golden
-from safetensors.torch import load_file
 from torch import nn
 
-import strnet
 from strnet.deploy.sampler import CachedSampler, MatmulConv1d, matmul_unet
 from test_deploy_support import one_thread, tiny_policy  # noqa: F401 (autouse fixture)
 
@@ -58,17 +55,17 @@ def test_cached_sampler_equals_reference_sampler(arch):
 
 
 @pytest.mark.parametrize("arch", ["strnet", "nomad"])
-def test_cached_sampler_steps_match_golden_trace(fixtures_dir, arch):
-    """Teacher-forced against the reference's sampling trace: the noise of every step from the trace's x."""
-    state, _ = load_golden(fixtures_dir, f"{arch}_golden.safetensors")
-    policy = strnet.load_official(state, arch=arch)
-    trace = load_file(str(fixtures_dir / f"{arch}_sample_trace.safetensors"))
+def test_cached_sampler_steps_match_golden_trace(golden_case, arch):
+    """Teacher-forced against the reference's sampling trace (shipped golden fixture): the noise of every
+    step from the trace's previous x (step 0: x_init drawn from the trace seed)."""
+    policy, _, fixture = golden_case(f"{arch}_trace")
+    trace = fixture.tensors
     sampler = CachedSampler(policy)
     timesteps = policy.noise_scheduler.timesteps
     cond = trace["trace.cond"][:1]
     with torch.no_grad():
         biases = sampler.unet.film_biases(timesteps, cond.expand(len(timesteps), -1))
-        x = trace["trace.x_init"]
+        x = torch.randn(8, 8, 2, generator=torch.Generator().manual_seed(fixture.seed("trace")))
         for i in range(len(timesteps)):
             assert int(trace[f"trace.step{i}.t"]) == int(timesteps[i])
             eps = sampler._graph(x, [b[:1] for b in biases])(x, [b[i : i + 1] for b in biases])

@@ -2,20 +2,22 @@
 
 from __future__ import annotations
 
-import json
 import sys
 import types
 
 import pytest
 import torch
-from conftest import load_golden
 
 import strnet
+from strnet.models import golden
 from strnet.models.official import CheckpointError, official_state_dict
 
+# The reference key layouts, in the reference trainers' order, as the shipped golden fixtures record them.
+DEFAULT_FIXTURE = {"strnet": "strnet_default", "nomad": "nomad_default", "vint": "vint_default"}
 
-def _keys(fixtures_dir, arch):
-    return json.loads((fixtures_dir / f"{arch}_keys.json").read_text())
+
+def _keys(arch):
+    return golden.read_golden(DEFAULT_FIXTURE[arch]).keys
 
 
 def _random_state(keys, seed=0):
@@ -32,8 +34,8 @@ def _random_state(keys, seed=0):
 
 
 @pytest.mark.parametrize("arch", ["strnet", "nomad", "vint"])
-def test_fixture_key_layout_loads_and_saves_identically(fixtures_dir, tmp_path, arch):
-    keys = _keys(fixtures_dir, arch)
+def test_fixture_key_layout_loads_and_saves_identically(tmp_path, arch):
+    keys = _keys(arch)
     state = _random_state(keys)
     policy = strnet.load_official(state, arch=arch)
     assert not policy.training
@@ -49,23 +51,25 @@ def test_fixture_key_layout_loads_and_saves_identically(fixtures_dir, tmp_path, 
         assert k1 == k2 and torch.equal(v1, v2)
 
 
-def test_unused_reference_keys_are_not_parameters(fixtures_dir):
-    policy = strnet.load_official(_random_state(_keys(fixtures_dir, "nomad")))
+def test_unused_reference_keys_are_not_parameters():
+    policy = strnet.load_official(_random_state(_keys("nomad")))
     names = [n for n, _ in policy.named_parameters()]
     assert not any("_fc." in n or "sa_layer" in n for n in names)
 
 
-def test_wrapped_prefixed_and_ema_files(fixtures_dir, tmp_path):
-    state, data = load_golden(fixtures_dir, "strnet_golden.safetensors")
+def test_wrapped_prefixed_and_ema_files(tmp_path):
+    fixture = golden.read_golden("strnet_default")
+    state = golden.regenerate_state_dict(fixture.keys, fixture.seed("weight"))
+    inputs = golden.regenerate_inputs(fixture)
     wrapped = {"model": {f"module.{k}": v for k, v in state.items()}, "epoch": 3}
     torch.save(wrapped, tmp_path / "ema_3.pth")
     policy = strnet.load_official(tmp_path / "ema_3.pth", arch="strnet")
     with torch.no_grad():
-        cond = policy.encode(data["input.obs_img"], data["input.goal_img"])
-    torch.testing.assert_close(cond, data["output.vision_encoder"], atol=1e-4, rtol=1e-4)
+        cond = policy.encode(inputs["obs_img"], inputs["goal_img"])
+    torch.testing.assert_close(cond, fixture.tensors["output.vision_encoder"], atol=1e-4, rtol=1e-4)
 
 
-def test_inferred_config_from_other_reference_configs(fixtures_dir):
+def test_inferred_config_from_other_reference_configs():
     source = strnet.build_policy("strnet", context_size=5, gnn_layers=3, K_list=[4, 2, 1], encoding_size=64, down_dims=[32, 64, 128])
     state = official_state_dict(source)
     policy = strnet.load_official(state, arch="strnet", image_size=[64, 48])
@@ -81,16 +85,16 @@ def test_inferred_config_from_other_reference_configs(fixtures_dir):
     assert ablation.config.temporal_fusion is False and ablation.config.spatial_aggregation is True
 
 
-def test_contradicting_override_is_an_error(fixtures_dir):
-    state = _random_state(_keys(fixtures_dir, "strnet"))
+def test_contradicting_override_is_an_error():
+    state = _random_state(_keys("strnet"))
     with pytest.raises(CheckpointError, match="context_size=5 was given, but the file has context_size=3"):
         strnet.load_official(state, arch="strnet", context_size=5)
     with pytest.raises(CheckpointError, match="asked for arch='nomad', but the file is a strnet checkpoint"):
         strnet.load_official(state, arch="nomad")
 
 
-def test_missing_unexpected_and_mismatched_keys_are_named(fixtures_dir):
-    state = _random_state(_keys(fixtures_dir, "nomad"))
+def test_missing_unexpected_and_mismatched_keys_are_named():
+    state = _random_state(_keys("nomad"))
     broken = dict(state)
     del broken["noise_pred_net.final_conv.1.bias"]
     broken["vision_encoder.extra.weight"] = torch.zeros(3)
@@ -137,8 +141,8 @@ def _pickled_vint_checkpoint(path, state):
         del sys.modules[module_name]  # the reference code is not importable when we load
 
 
-def test_vint_pickled_module_needs_trust(fixtures_dir, tmp_path):
-    state = _random_state(_keys(fixtures_dir, "vint"))
+def test_vint_pickled_module_needs_trust(tmp_path):
+    state = _random_state(_keys("vint"))
     path = tmp_path / "vint.pth"
     _pickled_vint_checkpoint(path, state)
     with pytest.raises(CheckpointError, match="trust_pickle=True"):
