@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 from conftest import TEST_DATA
 
 import strnet
-from strnet.config import make_policy_config, policy_config_from_yaml
+from strnet.config import StrnetConfig, make_policy_config, policy_config_from_yaml, read_yaml
 
 CONFIGS = TEST_DATA / "reference_configs"
 
@@ -55,3 +57,34 @@ def test_unknown_model_type(tmp_path):
         policy_config_from_yaml(path)
     with pytest.raises(FileNotFoundError, match="missing.yaml"):
         policy_config_from_yaml(tmp_path / "missing.yaml")
+
+
+def _block_ks(policy):
+    return [block.mr_conv.scale_weights.numel() for block in policy.vision_encoder.st_gnn]
+
+
+def test_a_longer_k_list_than_layers_is_accepted_everywhere():
+    """strnetnew.yaml lists K_list [8, 4, 2, 1] with gnn_layers 2; the reference builds block i with K_list[i]."""
+    from strnet.models.official import CheckpointError, official_state_dict
+    from strnet.training.config import load_run_config
+
+    path = CONFIGS / "strnetnew.yaml"
+    assert make_policy_config("strnet", gnn_layers=2, K_list=[8, 4, 2, 1]).K_list == [8, 4, 2, 1]
+    assert _block_ks(strnet.build_policy("strnet", gnn_layers=2, K_list=[8, 4, 2, 1])) == [8, 4]
+    assert _block_ks(strnet.build_policy_from_yaml(path)) == [8, 4]
+    assert load_run_config(path).policy.K_list == [8, 4, 2, 1]
+
+    # load_official with the YAML's model keys, unchanged: the file's two blocks have K 8 and 4.
+    yaml_config = {k: v for k, v in read_yaml(path).items() if k in {f.name for f in dataclasses.fields(StrnetConfig)}}
+    assert yaml_config["K_list"] == [8, 4, 2, 1] and yaml_config["gnn_layers"] == 2
+    state = official_state_dict(strnet.build_policy("strnet", gnn_layers=2, K_list=[8, 4]))
+    policy = strnet.load_official(state, arch="strnet", **yaml_config)
+    assert policy.config.K_list == [8, 4, 2, 1] and _block_ks(policy) == [8, 4]
+
+    # A list that disagrees with the file's K values, or is shorter than its layers, is still an error.
+    with pytest.raises(CheckpointError, match=r"K_list=\[4, 8, 2, 1\] was given, but the file has K_list=\[8, 4\]"):
+        strnet.load_official(state, K_list=[4, 8, 2, 1])
+    with pytest.raises(CheckpointError, match=r"K_list=\[8\] was given"):
+        strnet.load_official(state, K_list=[8])
+    with pytest.raises(ValueError, match=r"K_list=\[8\] is invalid; expected at least gnn_layers=2"):
+        strnet.build_policy("strnet", gnn_layers=2, K_list=[8])

@@ -1,4 +1,4 @@
-"""Read and write checkpoints in the reference key layouts (shared/fixtures/README.md).
+"""Read and write checkpoints in the reference key layouts (docs/design.md, "Checkpoint layouts").
 
 STRNet and NoMaD: flat state dicts whose keys start with `vision_encoder.`, `noise_pred_net.` or
 `dist_pred_net.` (also wrapped under `model`, `module.`-prefixed from DataParallel, `ema_*.pth`).
@@ -9,7 +9,9 @@ Loading is strict: every missing, unexpected or mis-shaped key is an error that 
 their expected and found shapes and says what the file looks like. Keys the reference carries but
 never uses (EfficientNet `_fc`, the transformer template `sa_layer`) are accepted, kept aside (not
 as parameters) and written back by `save_official`. Config values readable off the weights are
-inferred; an explicit value that contradicts the file is an error.
+inferred; an explicit value that contradicts the file is an error. A `K_list` longer than the file's
+number of graph layers agrees when it starts with the file's K values (the reference YAMLs list more
+K values than layers), so the keys of a reference YAML can be passed unchanged.
 """
 
 from __future__ import annotations
@@ -207,7 +209,7 @@ def load_official(
         raise CheckpointError(f"{where}: asked for arch={arch!r}, but the file is a {detected} checkpoint")
     inferred = infer_config(state, detected)
     for key, value in config.items():
-        if key in inferred and _normalise(inferred[key]) != _normalise(value):
+        if key in inferred and not _agrees(key, inferred[key], value):
             raise CheckpointError(f"{where}: {key}={value!r} was given, but the file has {key}={inferred[key]!r}")
     merged = {**inferred, **config}
     if detected == "vint":
@@ -223,6 +225,15 @@ def load_official(
 
 def _normalise(value: Any) -> Any:
     return list(value) if isinstance(value, (list, tuple)) else value
+
+
+def _agrees(key: str, inferred: Any, given: Any) -> bool:
+    """Whether an explicit config value agrees with the one read off the weights."""
+    if key == "K_list" and isinstance(given, (list, tuple)):
+        # The reference builds block i with K_list[i] for i < gnn_layers and ignores the rest, and its
+        # YAML lists more (strnetnew.yaml: K_list [8, 4, 2, 1] with gnn_layers 2): only that prefix counts.
+        return [int(k) for k in given[: len(inferred)]] == list(inferred)
+    return _normalise(inferred) == _normalise(given)
 
 
 def _check_layout(policy: nn.Module, weights: Mapping[str, torch.Tensor], where: str, config: Mapping[str, Any]) -> None:
