@@ -78,7 +78,8 @@ def test_every_sample_matches_its_provenance(dataset_dirs, tmp_path, ws, learn_a
             negatives += 1
             assert sample["goal_trajectory"] != sample["trajectory"]
             assert 0 <= goal < lengths[sample["goal_trajectory"]]
-            assert int(sample["distance"]) == sampling.max_dist_cat
+            # The reference's label: the last entry of range(min_dist_cat, max_dist_cat + 1, ws).
+            assert int(sample["distance"]) == dataset.max_dist_cat == (6 if ws == 1 else 5)
             assert float(sample["action_mask"]) == 0.0
             assert sample["goal_pos"].tolist() == [0.0, 0.0]
         else:
@@ -87,7 +88,7 @@ def test_every_sample_matches_its_provenance(dataset_dirs, tmp_path, ws, learn_a
             distance = (goal - t) // ws
             assert int(sample["distance"]) == distance
             # min_dist_cat is enforced and the goal never overruns the trajectory (reference defects).
-            assert sampling.min_dist_cat <= distance <= sampling.max_dist_cat
+            assert sampling.min_dist_cat <= distance <= dataset.max_dist_cat
             assert goal < lengths[sample["trajectory"]]
             assert float(sample["action_mask"]) == float(1 < distance < 5)
             goal_pos = (poses.position[goal] - poses.position[t]) @ rotate / scale

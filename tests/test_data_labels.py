@@ -1,4 +1,5 @@
-"""Hand-computed label cases (DESIGN.md section 5): straight line, turn, spacing 1 and 2, end padding, masks."""
+"""Hand-computed label cases (docs/design.md, "Data and labels"): straight line, turn, spacing 1 and 2,
+end padding, masks, goal choices."""
 
 import math
 
@@ -11,7 +12,9 @@ from strnet.data.labels import (
     action_mask_label,
     distance_label,
     future_pose_indices,
+    goal_choices,
     goal_position_label,
+    largest_distance_category,
 )
 from strnet.data.synthetic import straight_line, turn
 
@@ -79,6 +82,23 @@ def test_distance_and_mask():
     assert action_mask_label(19, False, 3, 20)
     assert not action_mask_label(20, False, 3, 20)
     assert not action_mask_label(10, True, 3, 20)
+
+
+def test_largest_distance_category_follows_the_reference_range():
+    assert largest_distance_category(0, 20, 1) == 20
+    assert largest_distance_category(0, 15, 2) == 14  # range(0, 16, 2) ends at 14
+    assert largest_distance_category(1, 6, 2) == 5
+    assert largest_distance_category(0, 20, 3) == 18
+    assert largest_distance_category(2, 2, 4) == 2
+    with pytest.raises(ValueError):
+        largest_distance_category(5, 2, 1)
+
+
+def test_goal_choices_offset_zero_is_the_negative():
+    assert goal_choices(4, 0) == [0, 1, 2, 3, 4]  # the reference's randint(0, 5): no distance-0 positive
+    assert goal_choices(4, 1) == [0, 1, 2, 3, 4]
+    assert goal_choices(6, 3) == [0, 3, 4, 5, 6]  # min_dist_cat enforced
+    assert goal_choices(4, 0, negative_mining=False) == [1, 2, 3, 4]
 
 
 def _table(lengths):

@@ -1,4 +1,4 @@
-"""Dataclass configs of the GNM data pipeline, read from the reference YAML keys (STYLE.md rule 2).
+"""Dataclass configs of the GNM data pipeline, read from the reference YAML keys and validated on construction.
 
 Two levels, as in the reference training YAML (nomad.yaml, strnetnew.yaml):
 
@@ -105,6 +105,9 @@ class SamplingConfig:
     """How samples are cut from trajectories; shared by all datasets of a training run.
 
     Distances are in *categories*: a goal `d` categories ahead is `d * waypoint_spacing` frames ahead.
+    As in the reference, a dataset with waypoint spacing ws uses the last entry of
+    range(min_dist_cat, max_dist_cat + 1, ws) as its largest category (the negatives' label and the cap
+    of positive goals), and positive goals are at least max(1, min_dist_cat) categories ahead.
     """
 
     context_size: int = 3

@@ -1,23 +1,25 @@
-"""The GNM trajectory dataset: samples of (context frames, goal image, labels) (DESIGN.md section 5).
+"""The GNM trajectory dataset: samples of (context frames, goal image, labels) (docs/design.md, "Data and labels").
 
 `GNMDataset(dataset_config, sampling_config, split)` serves one split of one dataset. Sample `i`:
 
 * observation row `i // goals_per_obs` of the sample index gives trajectory `traj` and frame `t`;
 * context = frames t - c*ws, ..., t (step ws), oldest first -> `obs_image` (3 * (c + 1), H, W);
 * a goal is drawn from `np.random.default_rng((seed, epoch, i))`, so it is a pure function of the
-  sample number and the epoch (identical in every DataLoader worker and on every rank): uniformly one
-  of the feasible categories `min_dist_cat ..= max_cat(t)` (goal frame t + d*ws of the same
-  trajectory) or, when `negative_mining` is on, one more choice, "negative": a frame drawn uniformly
-  from the *other* trajectories of the split, with distance label `max_dist_cat` and action mask 0;
+  sample number and the epoch (identical in every DataLoader worker and on every rank). As in the
+  reference, the offset is uniform over 0, 1, ..., max_cat(t) and 0 means "negative"
+  (`strnet.data.labels.goal_choices`): a frame drawn uniformly from the *other* trajectories of the
+  split, with the largest distance category as its label and action mask 0; any other offset d is the
+  goal frame t + d*ws of the same trajectory. The largest category is the reference's: the last entry
+  of range(min_dist_cat, max_dist_cat + 1, ws) (`largest_distance_category`), which also caps d;
 * labels as in `strnet.data.labels`.
 
-Reference defects fixed (the reference samples `offset ~ U{0..max}` with 0 meaning negative):
-`min_dist_cat` is enforced; goals cannot overrun the trajectory when ws > 1; `goals_per_obs` repeats
-each observation with independent goals; `negative_mining: false` turns negatives off; negatives never
-come from the current trajectory (the reference may draw one from it and still label it
-"far"); a negative's `goal_pos` is zeros (the reference mixes the other trajectory's frame number
-into the current trajectory's poses); and goal draws no longer depend on NumPy's global state, which
-DataLoader workers inherit identically.
+Reference defects fixed: `min_dist_cat` is enforced (positives start at max(1, min_dist_cat)); goals
+cannot overrun the trajectory when ws > 1 (the cap is in categories); `goals_per_obs` repeats each
+observation with independent goals; `negative_mining: false` turns negatives off; negatives never come
+from the current trajectory (the reference may draw one from it and still label it "far"); a
+negative's `goal_pos` is zeros (the reference mixes the other trajectory's frame number into the
+current trajectory's poses); and goal draws no longer depend on NumPy's global state, which DataLoader
+workers inherit identically.
 
 The sample dict: `obs_image`, `goal_image` float32 images (ImageNet-normalised unless
 `normalize_images` is off); `actions` (L, 2) or (L, 4) float32; `distance` () int64; `action_mask`
@@ -45,7 +47,15 @@ from strnet.data.config import DatasetConfig, SamplingConfig
 from strnet.data.frames import DiskFrames, MemmapFrames
 from strnet.data.image import frames_to_tensor
 from strnet.data.index import SampleIndex, load_or_build_index
-from strnet.data.labels import action_labels, action_mask_label, distance_label, goal_position_label
+from strnet.data.labels import (
+    action_labels,
+    action_mask_label,
+    distance_label,
+    goal_choices,
+    goal_position_label,
+    largest_distance_category,
+    smallest_positive_category,
+)
 from strnet.data.splits import read_split
 
 log = logging.getLogger(__name__)
@@ -72,6 +82,9 @@ class GNMDataset(Dataset):
         if not self.data_folder.is_dir():
             raise FileNotFoundError(f"dataset {dataset.name!r}: data_folder {self.data_folder} is not a directory")
         names = read_split(split_folder)
+        ws = dataset.waypoint_spacing
+        # The reference's label of a negative and cap of the positives (e.g. ws 2, 0..15 -> 14).
+        self.max_dist_cat = largest_distance_category(sampling.min_dist_cat, sampling.max_dist_cat, ws)
         cache_dir = Path(sampling.cache_dir) / dataset.name / split if sampling.cache_dir is not None else split_folder
         self.index: SampleIndex
         self.index, self.index_cache = load_or_build_index(
@@ -82,21 +95,20 @@ class GNMDataset(Dataset):
                 waypoint_spacing=dataset.waypoint_spacing,
                 len_traj_pred=sampling.len_traj_pred,
                 end_slack=dataset.end_slack,
-                min_dist_cat=sampling.min_dist_cat,
-                max_dist_cat=sampling.max_dist_cat,
+                min_goal_cat=smallest_positive_category(sampling.min_dist_cat),
+                max_goal_cat=self.max_dist_cat,
             ),
             cache_dir,
             progress=progress,
             log=log.info,
         )
         if len(self.index) == 0:
-            ws = dataset.waypoint_spacing
             need = sampling.context_size * ws + sampling.len_traj_pred * ws + dataset.end_slack + 1
             raise ValueError(
                 f"dataset {dataset.name!r} split {split!r} ({split_folder}): no samples; every trajectory is shorter "
                 f"than the {need} frames needed for context_size={sampling.context_size}, len_traj_pred="
-                f"{sampling.len_traj_pred}, waypoint_spacing={ws}, end_slack={dataset.end_slack} and a goal at "
-                f"min_dist_cat={sampling.min_dist_cat}"
+                f"{sampling.len_traj_pred}, waypoint_spacing={ws}, end_slack={dataset.end_slack} and a goal "
+                f"{smallest_positive_category(sampling.min_dist_cat)} categories ahead (min_dist_cat={sampling.min_dist_cat})"
             )
         if dataset.negative_mining and len(self.index.table) < 2:
             raise ValueError(
@@ -123,10 +135,10 @@ class GNMDataset(Dataset):
         """The goal of sample i: (goal trajectory id, goal frame, is_negative); deterministic in (seed, epoch, i)."""
         traj, t, max_cat = (int(v) for v in self.index.rows[i // self.dataset.goals_per_obs])
         rng = np.random.default_rng((self.sampling.seed, self.epoch, i))
-        num_positive = max_cat - self.sampling.min_dist_cat + 1
-        choice = int(rng.integers(num_positive + int(self.dataset.negative_mining)))
-        if choice < num_positive:
-            return traj, t + (self.sampling.min_dist_cat + choice) * self.dataset.waypoint_spacing, False
+        choices = goal_choices(max_cat, self.sampling.min_dist_cat, self.dataset.negative_mining)
+        offset = choices[int(rng.integers(len(choices)))]
+        if offset > 0:
+            return traj, t + offset * self.dataset.waypoint_spacing, False
         table = self.index.table
         start, stop = int(table.offsets[traj]), int(table.offsets[traj + 1])
         other = int(rng.integers(table.num_frames - (stop - start)))
@@ -150,10 +162,10 @@ class GNMDataset(Dataset):
         )
         if negative:
             goal_pos = np.zeros(2)
-            distance = distance_label(t, None, ws, sampling.max_dist_cat)
+            distance = distance_label(t, None, ws, self.max_dist_cat)
         else:
             goal_pos = goal_position_label(poses.position, poses.yaw, t, goal_frame, self.scale)
-            distance = distance_label(t, goal_frame, ws, sampling.max_dist_cat)
+            distance = distance_label(t, goal_frame, ws, self.max_dist_cat)
         mask = action_mask_label(distance, negative, sampling.min_action_distance, sampling.max_action_distance)
         names = self.index.table.names
         return {

@@ -1,17 +1,20 @@
-"""The sample index of a GNM dataset split and its on-disk cache (DESIGN.md section 5).
+"""The sample index of a GNM dataset split and its on-disk cache (docs/design.md, "Data and labels").
 
 A `TrajectoryTable` holds the poses of every trajectory of a split, concatenated, so nothing reopens
 pickles during training. A `SampleIndex` adds one row per observation: (trajectory id, current frame
 t, largest feasible goal category).
 
 Rows: t runs from `context_size * ws` up to `len - end_slack - len_traj_pred * ws` (exclusive), as in
-the reference; the feasible positive goal categories are `min_dist_cat ..= min(max_dist_cat,
-(len - 1 - t) // ws)` and a t with no feasible positive goal is left out.
+the reference; the feasible positive goal categories are `min_goal_cat ..= min(max_goal_cat,
+(len - 1 - t) // ws)` and a t with no feasible positive goal is left out. The dataset passes the
+reference's range (`strnet.data.labels`): from 1 (or min_dist_cat) to the last entry of
+range(min_dist_cat, max_dist_cat + 1, ws).
 
-Reference defects fixed here: the reference caps the goal offset in *frames* and then multiplies it by
-ws, so goals overrun the trajectory when ws > 1; the cap is in categories here. The reference cache
-file name omits ws and the horizon, so changing them silently reuses a stale index; the cache key
-here hashes every parameter and each trajectory's file fingerprint (see `cache_key`).
+Reference defects fixed here: the reference caps the goal offset in *frames* (min(max_dist_cat * ws,
+len - t - 1)) and then multiplies it by ws, so goals overrun the trajectory and labels exceed
+max_dist_cat when ws > 1; the cap is in categories here. The reference cache file name omits ws and
+the horizon, so changing them silently reuses a stale index; the cache key here hashes every parameter
+and each trajectory's file fingerprint (see `cache_key`).
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ import numpy as np
 
 from strnet.data.trajectory import TRAJ_DATA_FILE, TrajectoryPoses, read_poses
 
-INDEX_FORMAT_VERSION = 1
+INDEX_FORMAT_VERSION = 2
 
 
 def cache_key(**parts: Any) -> str:
@@ -136,8 +139,8 @@ def build_rows(
     waypoint_spacing: int,
     len_traj_pred: int,
     end_slack: int,
-    min_dist_cat: int,
-    max_dist_cat: int,
+    min_goal_cat: int,
+    max_goal_cat: int,
 ) -> np.ndarray:
     """The (M, 3) rows of a sample index (see the module docstring for the rule)."""
     ws = waypoint_spacing
@@ -145,8 +148,8 @@ def build_rows(
     for traj in range(len(table)):
         length = table.length(traj)
         t = np.arange(context_size * ws, length - end_slack - len_traj_pred * ws, dtype=np.int64)
-        max_cat = np.minimum(max_dist_cat, (length - 1 - t) // ws)
-        keep = max_cat >= min_dist_cat
+        max_cat = np.minimum(max_goal_cat, (length - 1 - t) // ws)
+        keep = max_cat >= min_goal_cat
         rows.append(np.stack([np.full(int(keep.sum()), traj, dtype=np.int64), t[keep], max_cat[keep]], axis=1))
     return np.concatenate(rows) if rows else np.zeros((0, 3), dtype=np.int64)
 
@@ -162,13 +165,13 @@ def load_or_build_index(
     """Return the sample index, from the cache when its key matches, else built and cached.
 
     Args:
-        params: context_size, waypoint_spacing, len_traj_pred, end_slack, min_dist_cat, max_dist_cat.
+        params: context_size, waypoint_spacing, len_traj_pred, end_slack, min_goal_cat, max_goal_cat.
         cache_dir: where `index-<key>.npz` lives; None disables caching.
 
     Returns:
         (index, cache file or None).
     """
-    required = {"context_size", "waypoint_spacing", "len_traj_pred", "end_slack", "min_dist_cat", "max_dist_cat"}
+    required = {"context_size", "waypoint_spacing", "len_traj_pred", "end_slack", "min_goal_cat", "max_goal_cat"}
     if set(params) != required:
         raise ValueError(f"index params must be exactly {sorted(required)}, got {sorted(params)}")
     data_folder = Path(data_folder)

@@ -1,4 +1,4 @@
-"""Training labels of one GNM sample as pure functions (DESIGN.md section 5).
+"""Training labels of one GNM sample as pure functions (docs/design.md, "Data and labels").
 
 Given a trajectory's poses, the current frame `t`, the waypoint spacing `ws` (frames per waypoint)
 and the horizon `len_traj_pred = L`:
@@ -8,7 +8,10 @@ and the horizon `len_traj_pred = L`:
   normalising; with `learn_angle` each row also carries (cos, sin) of the yaw relative to yaw_t
   (unwrapped, as the reference) -> (L, 4), else (L, 2).
 * goal position: the goal pose's position in the same frame, same scale; (2,).
-* distance: the goal offset in categories ((goal - t) / ws), or `max_dist_cat` for a negative.
+* goal choice (`goal_choices`): as the reference, the goal offset is drawn uniformly and offset 0
+  means "negative" (a goal from another trajectory), so positive goals are at least 1 category ahead.
+* distance: the goal offset in categories ((goal - t) / ws), or the largest category
+  (`largest_distance_category`) for a negative.
 * action mask: 1 exactly when min_action < distance < max_action (strict) and the goal is not a negative.
 """
 
@@ -58,8 +61,34 @@ def goal_position_label(position: np.ndarray, yaw: np.ndarray, t: int, goal: int
     return to_local_frame(position[goal], position[t], yaw[t]) / scale
 
 
+def largest_distance_category(min_dist_cat: int, max_dist_cat: int, spacing: int) -> int:
+    """The reference's effective `max_dist_cat`: the last entry of range(min_dist_cat, max_dist_cat + 1, ws).
+
+    It is the negatives' distance label and the cap of positive goals. With ws > 1 it can be below the
+    configured value (ws 2, 0..15 -> 14): the reference steps through the categories by ws.
+    """
+    if spacing < 1 or min_dist_cat > max_dist_cat:
+        raise ValueError(f"need spacing >= 1 and min_dist_cat <= max_dist_cat, got {spacing}, {min_dist_cat}, {max_dist_cat}")
+    return min_dist_cat + (max_dist_cat - min_dist_cat) // spacing * spacing
+
+
+def smallest_positive_category(min_dist_cat: int) -> int:
+    """Positive goals start at 1 category (offset 0 is the reference's negative), or at min_dist_cat if larger."""
+    return max(1, min_dist_cat)
+
+
+def goal_choices(max_cat: int, min_dist_cat: int, negative_mining: bool = True) -> list[int]:
+    """The equally likely goal offsets (categories) of a sample whose farthest feasible goal is `max_cat`.
+
+    0 stands for a negative, as in the reference's `randint(0, max + 1)`; without negative mining there
+    is no 0. Positives run from `smallest_positive_category(min_dist_cat)` to `max_cat`.
+    """
+    return ([0] if negative_mining else []) + list(range(smallest_positive_category(min_dist_cat), max_cat + 1))
+
+
 def distance_label(t: int, goal: int | None, spacing: int, max_dist_cat: int) -> int:
-    """Goal distance in categories; `goal=None` marks a negative (goal from another trajectory)."""
+    """Goal distance in categories; `goal=None` marks a negative (goal from another trajectory), labelled
+    `max_dist_cat` (pass `largest_distance_category(...)` for the reference's label)."""
     if goal is None:
         return int(max_dist_cat)
     offset = goal - t
