@@ -10,7 +10,7 @@ from strnet.cli import main
 def test_models_table_counts(capsys):
     assert main(["models", "--repeats", "0", "--json"]) == 0
     rows = {r["policy"]: r for r in json.loads(capsys.readouterr().out)}
-    # DESIGN.md section 4: the reference builds, and the same minus the unused _fc / sa_layer tensors.
+    # docs/design.md, "Models": the reference builds, and the same minus the unused _fc / sa_layer tensors.
     assert rows["strnet"]["reference"] == 15_693_941
     assert rows["strnet"]["encoder"] + 2 * (1000 * 1280 + 1000) == 11_826_898
     assert rows["strnet"]["action_head"] == 3_849_538 and rows["strnet"]["distance_head"] == 17_505

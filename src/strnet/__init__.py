@@ -1,6 +1,6 @@
 """strnet: goal-image visual navigation with STRNet, NoMaD and ViNT.
 
-The public API (DESIGN.md section 3) is imported lazily so that `import strnet` stays fast:
+The public API (docs/design.md, "Public API") is imported lazily so that `import strnet` stays fast:
 
     strnet.build_policy(arch, **config)          # "strnet", "nomad", "vint"
     strnet.build_policy_from_yaml(path)          # reference strnetnew.yaml / nomad.yaml / vint.yaml

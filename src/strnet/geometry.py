@@ -1,4 +1,4 @@
-"""Planar robot geometry as pure functions on arrays (DESIGN.md section 5, STYLE.md rule 6).
+"""Planar robot geometry as pure functions on arrays (docs/design.md, "Data and labels").
 
 Conventions used across strnet:
 

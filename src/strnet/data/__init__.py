@@ -1,6 +1,6 @@
 """GNM trajectory data: dataset, splits, converters (RECON HDF5, ROS 1/2 bags), validation, caches.
 
-DESIGN.md section 5 describes the format and the sampling rule. Public names are imported lazily so
+docs/design.md ("Data and labels") describes the format and the sampling rule. Public names are imported lazily so
 `import strnet.data` stays light; heavy readers (h5py, rosbags, matplotlib) load only in the
 converter or plotting function that needs them.
 

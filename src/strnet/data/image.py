@@ -1,4 +1,4 @@
-"""Image preprocessing shared by training and deployment (DESIGN.md section 5).
+"""Image preprocessing shared by training and deployment (docs/design.md, "Data and labels").
 
 One function, `preprocess_image`, turns any camera image into the model's input size: centre-crop to
 4:3, then resize to `image_size = (width, height)` with bicubic filtering (PIL's default, as the

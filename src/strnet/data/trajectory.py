@@ -1,10 +1,10 @@
-"""The GNM trajectory folder: read, validate and write it (DESIGN.md section 5).
+"""The GNM trajectory folder: read, validate and write it (docs/design.md, "Data and labels").
 
 A trajectory is one folder holding `0.jpg ... N-1.jpg` and `traj_data.pkl`, a pickled dict
 `{"position": (N, 2) float metres, "yaw": (N,) float radians}`.
 
 The pickles are read with a restricted unpickler that can only rebuild plain containers and NumPy
-arrays, so loading a downloaded dataset cannot run code (STYLE.md rule 10), and no trust flag is
+arrays, so loading a downloaded dataset cannot run code, and no trust flag is
 needed. Older GNM releases store object-dtype arrays or `(N, 1)` yaws; both are accepted and
 converted to float64.
 

@@ -2,8 +2,8 @@
 
 Everything here is framework-free except the thin adapters (`server`, `ros1_node`, `ros2_node`), and
 the heavy parts (PyTorch, onnxruntime, ROS) are imported inside the functions that need them, so
-`import strnet.deploy` stays light (STYLE.md rule 12). DESIGN.md section 6 gives the reference
-semantics that `Navigator` follows.
+`import strnet.deploy` stays light. docs/design.md ("Deployment") gives the reference semantics
+that `Navigator` follows.
 
     topomap = Topomap.load("topomaps/lab")
     navigator = Navigator(TorchBackend(policy), NavigatorConfig.from_robot_yaml("robot.yaml"))

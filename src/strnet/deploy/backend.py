@@ -1,7 +1,7 @@
 """The PyTorch inference backend of the Navigator, and loading a policy for deployment.
 
 The Navigator works on NumPy arrays and calls a backend for the five model queries of the encoder
-factorisation (DESIGN.md section 3): `encode_observations`, `encode_goals`, `fuse`,
+factorisation (docs/design.md, "Public API"): `encode_observations`, `encode_goals`, `fuse`,
 `predict_distance`, `sample`; plus `encode` (their composition as the reference runs it, one batched
 call over stacked contexts) and `sample_reference` (the sampling as the reference runs it; `sample`
 uses strnet's CachedSampler, sampler.py, which computes the same trajectories faster).

@@ -1,4 +1,4 @@
-"""The frame-feature cache of the control loop (DESIGN.md sections 3 and 6).
+"""The frame-feature cache of the control loop (docs/design.md, "Public API" and "Deployment").
 
 The reference re-encodes all c+1 context frames for every candidate node at every step, although a
 frame's observation feature depends on nothing but the frame. The cache keeps the last c+1 frames

@@ -1,4 +1,4 @@
-"""The navigation and exploration loop, stateful and framework-free (DESIGN.md section 6).
+"""The navigation and exploration loop, stateful and framework-free (docs/design.md, "Deployment").
 
 `Navigator.reset(goal)` takes a `Topomap`, a goal image or None (explore with the goal masked);
 `Navigator.step(frame)` appends the camera frame to the context and returns a `Decision`.
@@ -8,7 +8,7 @@ Reference semantics (visualnav-transformer `deployment/src/navigate.py`, `explor
   the map); the arg-min of the predicted distances is the new closest node; the subgoal is that node,
   or the next node of the window when its distance is below `close_threshold`; `reached` when the
   closest node is the last node. (The reference window reaches one node further ahead, to
-  closest + radius + 1; we use the symmetric window of DESIGN.md section 6.)
+  closest + radius + 1; we use the symmetric window, docs/design.md section 11.)
 - goal image: the same with a one-node map; `reached` when the predicted distance is below
   `goal_threshold`.
 - explore: the goal is masked (NoMaD's key padding; STRNet's learned null token, our extension) with

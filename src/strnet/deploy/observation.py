@@ -1,4 +1,4 @@
-"""Camera frames -> model input arrays, the same crop and resize as training (DESIGN.md section 5).
+"""Camera frames -> model input arrays, the same crop and resize as training (docs/design.md, "Data and labels").
 
 `prepare_frame` accepts a PIL image, an (H, W, 3) uint8 RGB array or encoded bytes / a path, and
 returns the (3, height, width) float32 ImageNet-normalised array the encoders take. It reuses

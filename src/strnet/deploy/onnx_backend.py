@@ -1,7 +1,7 @@
 """The onnxruntime backend of the Navigator: the exported graphs, DDPM sampling in NumPy, no PyTorch.
 
 Same methods as TorchBackend (backend.py). The sampler reproduces the reference DDPM step
-(diffusers' DDPMScheduler with fixed-small variance and x0 clipped to [-1, 1], DESIGN.md section 4)
+(diffusers' DDPMScheduler with fixed-small variance and x0 clipped to [-1, 1], docs/design.md, "Diffusion")
 from the schedule stored in `strnet_onnx.yaml`; its noise comes from a `numpy.random.Generator`, or
 from any callable `noise(shape) -> array`, which lets a test feed PyTorch's noise and compare.
 """

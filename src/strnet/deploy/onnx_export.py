@@ -1,4 +1,4 @@
-"""Export a policy as ONNX graphs, one per step of the encoder factorisation (DESIGN.md section 3).
+"""Export a policy as ONNX graphs, one per step of the encoder factorisation (docs/design.md, "Public API").
 
 `export_onnx(policy, out_dir)` writes, each with a dynamic batch axis:
   obs_trunk.onnx       frames (N, 3, H, W)                         -> obs_tokens (N, D)

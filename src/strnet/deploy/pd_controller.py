@@ -1,4 +1,4 @@
-"""The reference PD controller: a velocity command from the followed waypoint (DESIGN.md section 6).
+"""The reference PD controller: a velocity command from the followed waypoint (docs/design.md, "Deployment").
 
 As in visualnav-transformer `deployment/src/pd_controller.py`: with DT = 1 / frame_rate,
 v = dx / DT and w = arctan(dy / dx) / DT; a waypoint with dx ~ 0 gives a pure turn

@@ -1,4 +1,4 @@
-"""The robot's deployment parameters, read from the reference `robot.yaml` keys (DESIGN.md section 6).
+"""The robot's deployment parameters, read from the reference `robot.yaml` keys (docs/design.md, "Deployment").
 
 The reference keeps speed limits and the control rate in `deployment/config/robot.yaml`
 (`max_v`, `max_w`, `frame_rate`, topic names) and hard-codes the PD loop rate (9 Hz) and the

@@ -1,4 +1,4 @@
-"""Topological maps: a chain of images recorded on an earlier traversal (DESIGN.md sections 1 and 6).
+"""Topological maps: a chain of images recorded on an earlier traversal (docs/design.md, "Overview" and "Deployment").
 
 A `Topomap` is an ordered list of node images with optional poses (x, y, yaw in metres / radians) and
 timestamps. It is built from a GNM trajectory folder, from a ROS bag (through the `strnet.data`

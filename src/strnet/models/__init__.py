@@ -1,1 +1,1 @@
-"""Policies and their building blocks (DESIGN.md section 4)."""
+"""Policies and their building blocks (docs/design.md, "Models")."""

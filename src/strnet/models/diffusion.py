@@ -1,4 +1,4 @@
-"""DDPM sampling and action normalisation (DESIGN.md section 4, "Diffusion").
+"""DDPM sampling and action normalisation (docs/design.md, "Diffusion").
 
 The reference recipe: 10 steps, `squaredcos_cap_v2` betas, x0 clipped to [-1, 1], epsilon
 prediction, fixed-small variance; diffusers' `DDPMScheduler` with those arguments matches it exactly.

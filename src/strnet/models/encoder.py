@@ -1,4 +1,4 @@
-"""The encoder factorisation every policy shares (DESIGN.md section 3).
+"""The encoder factorisation every policy shares (docs/design.md, "Public API").
 
 An encoder turns each observation frame into a token (`encode_observations`, independent of the
 goal, so deployment encodes a frame once), the newest frame plus the goal image into a goal token

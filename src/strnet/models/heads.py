@@ -1,4 +1,4 @@
-"""The temporal-distance head (DESIGN.md section 4, "Distance head")."""
+"""The temporal-distance head (docs/design.md, "Distance head")."""
 
 from __future__ import annotations
 

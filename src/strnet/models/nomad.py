@@ -1,4 +1,4 @@
-"""The NoMaD transformer encoder with goal masking (Sridhar et al. 2024; DESIGN.md section 4).
+"""The NoMaD transformer encoder with goal masking (Sridhar et al. 2024; docs/design.md, "NoMaD encoder").
 
 Tokens: one per observation frame (obs trunk, Linear 1280 -> D) and a goal token from the 6-channel
 trunk on (newest frame, goal image); sinusoidal positions; pre-norm transformer; mean over tokens.

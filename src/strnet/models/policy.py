@@ -1,4 +1,4 @@
-"""Navigation policies behind one API (DESIGN.md section 3).
+"""Navigation policies behind one API (docs/design.md, "Public API").
 
 `NavPolicy` joins a vision encoder, the 1-D UNet noise predictor and the distance head; its
 attribute names (`vision_encoder`, `noise_pred_net`, `dist_pred_net`) give the official key layout.

@@ -1,4 +1,4 @@
-"""The STRNet spatio-temporal encoder (paper section 3; DESIGN.md section 4, "STRNet encoder").
+"""The STRNet spatio-temporal encoder (paper section 3; docs/design.md, "STRNet encoder").
 
 Each frame feature of size D is viewed as a 1 x A x A map (A = sqrt(D), element c at row c // A,
 column c % A). A stack of spatio-temporal blocks aggregates every map spatially with a soft-edge

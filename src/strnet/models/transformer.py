@@ -1,4 +1,4 @@
-"""Shared transformer pieces of the NoMaD and ViNT encoders (DESIGN.md section 4)."""
+"""Shared transformer pieces of the NoMaD and ViNT encoders (docs/design.md, "NoMaD encoder", "ViNT")."""
 
 from __future__ import annotations
 

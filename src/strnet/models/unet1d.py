@@ -1,4 +1,4 @@
-"""Conditional 1-D UNet noise predictor (Chi et al., Diffusion Policy; DESIGN.md section 4).
+"""Conditional 1-D UNet noise predictor (Chi et al., Diffusion Policy; docs/design.md, "Conditional 1-D UNet").
 
 A sample (B, L, 2) of normalised action deltas is handled as (B, 2, L). The diffusion step's
 sinusoidal embedding is concatenated with the condition and modulates every residual block with a

@@ -1,4 +1,4 @@
-"""ViNT, the regression baseline (Shah et al. 2023; DESIGN.md section 4, "ViNT").
+"""ViNT, the regression baseline (Shah et al. 2023; docs/design.md, "ViNT").
 
 EfficientNet trunks with BatchNorm, Linear 1280 -> 512 token compressions, positional encoding,
 a pre-norm transformer over the c+2 tokens, an MLP 512 -> 256 -> 128 -> 64 -> 32 with ReLU after every

@@ -1,4 +1,4 @@
-"""GNM-format training data from noisy expert runs (DESIGN.md section 5).
+"""GNM-format training data from noisy expert runs (docs/design.md, "Data and labels").
 
 For each scene seed (in `strnet.sim.seeds.DATA_SEEDS`, never an evaluation scene) the expert drives
 `trajs_per_scene` routes with command noise and occasional excursions followed by replanned

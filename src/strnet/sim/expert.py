@@ -4,7 +4,7 @@
 curvature = 2 sin(alpha) / L, with alpha the bearing of that point in the robot frame; large bearings
 turn in place first. `ExpertDriver` adds the data-generation behaviour: Gaussian command noise and
 occasional deliberate excursions after which the expert replans from wherever it ended up, so datasets
-contain recoveries (DESIGN.md section 5, issue 5 item 2).
+contain recoveries (docs/design.md, "Data and labels").
 """
 
 from __future__ import annotations

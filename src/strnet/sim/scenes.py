@@ -7,7 +7,7 @@
 - ``outdoor``: a street between two sidewalks lined with building fronts (one texture per block),
   trees at the kerb, parked cars and traffic cones.
 - ``indoor_adapt`` / ``outdoor_adapt``: the same geometry generator with textures, lighting and
-  obstacle kinds/density never used by the training families (DESIGN.md section 7, "adaptation").
+  obstacle kinds/density never used by the training families (docs/design.md, "Closed-loop benchmark").
 
 The same seed gives the same layout; the adaptation family with seed s has the room/street geometry of
 the training family with seed s (its own random stream then draws appearance and obstacles).
