@@ -96,6 +96,10 @@ class NavPolicy(SamplingMixin, nn.Module):
         """cond (B, D) -> temporal distance (B, 1)."""
         return self.dist_pred_net(cond)
 
+    def distance_output_layer(self) -> nn.Linear:
+        """The last layer of the distance head (its bias is the prediction's offset)."""
+        return self.dist_pred_net.network[-1]
+
     def waypoints_from_normalized(self, normalized_deltas: torch.Tensor) -> torch.Tensor:
         """(..., L, 2) normalised deltas -> waypoints in units of metric_waypoint_spacing."""
         deltas = diffusion.unnormalize_deltas(normalized_deltas, self.action_min, self.action_max)
@@ -143,6 +147,10 @@ class VintPolicy(SamplingMixin, ViNT):
     @property
     def arch(self) -> str:
         return self.config.arch
+
+    def distance_output_layer(self) -> nn.Linear:
+        """The last layer of the distance head (its bias is the prediction's offset)."""
+        return self.dist_predictor[0]
 
     @torch.no_grad()
     def sample_from_cond(self, cond: torch.Tensor, num_samples: int = 8, generator: torch.Generator | None = None) -> torch.Tensor:

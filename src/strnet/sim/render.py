@@ -8,6 +8,8 @@ miniworld and pyglet are imported inside the functions that need them (`import s
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 import os
 
@@ -35,6 +37,21 @@ def _headless_miniworld():
     return miniworld, entity
 
 
+@contextlib.contextmanager
+def _quiet_multisample_fallback():
+    """MiniWorld asks the driver for 8x/16x multisampled frame buffers and prints "Falling back to
+    num_samples=N" each time the driver offers fewer (Mesa's software renderer: 4). The fallback is
+    harmless, so those lines are kept out of the console; anything else printed goes through."""
+    captured = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(captured):
+            yield
+    finally:
+        for line in captured.getvalue().splitlines():
+            if not line.startswith("Falling back to num_samples="):
+                print(line)
+
+
 def _world_xz(x: float, y: float) -> tuple[float, float]:
     """Our (x, y) with y to the left -> MiniWorld (x, z) with z = -y."""
     return x, -y
@@ -55,7 +72,8 @@ class MiniWorldRenderer:
                 renderer._build_world(self)
 
         self._buffers: dict[tuple[int, int], object] = {}
-        self.env = _LayoutEnv(obs_width=32, obs_height=32, window_width=32, window_height=32, max_episode_steps=10**9)
+        with _quiet_multisample_fallback():
+            self.env = _LayoutEnv(obs_width=32, obs_height=32, window_width=32, window_height=32, max_episode_steps=10**9)
         self.camera_height = 0.5
         self.fov_deg = 75.0
 
@@ -114,7 +132,8 @@ class MiniWorldRenderer:
         if key not in self._buffers:
             from miniworld.opengl import FrameBuffer
 
-            self._buffers[key] = FrameBuffer(key[0], key[1], 8)
+            with _quiet_multisample_fallback():
+                self._buffers[key] = FrameBuffer(key[0], key[1], 8)
         return self._buffers[key]
 
     def render(self, pose: np.ndarray, width: int = 96, height: int = 96) -> np.ndarray:

@@ -101,6 +101,9 @@ class TrainConfig:
     batch_size: int = 256
     epochs: int = 100
     lr: float = 1e-4
+    # The EfficientNet trunks' lr when set (None: `lr`). Trained from scratch with AdamW at 1e-3 they
+    # collapse the condition vector within ~25 steps; at 1e-4 they do not, while the rest learns at `lr`.
+    trunk_lr: float | None = None
     optimizer: str = "adamw"
     weight_decay: float | None = None  # None: the optimiser's torch default (AdamW 0.01), as the reference
     clipping: bool = False
@@ -113,6 +116,9 @@ class TrainConfig:
     num_workers: int = 4
     alpha: float = 1e-4
     goal_mask_prob: float | None = None
+    # Where the distance head's output starts: "auto" is the middle of the distance label range, a
+    # number is that many categories, "none" keeps PyTorch's default (near 0, as the reference).
+    distance_bias_init: float | str = "auto"
     print_log_freq: int = 100
     image_log_freq: int = 1000
     num_images_log: int = 8
@@ -141,6 +147,10 @@ class TrainConfig:
         self.lr = _number("lr", self.lr, minimum=0.0)
         if self.lr <= 0:
             _fail("lr", self.lr, "a positive learning rate")
+        if self.trunk_lr is not None:
+            self.trunk_lr = _number("trunk_lr", self.trunk_lr, minimum=0.0)
+            if self.trunk_lr <= 0:
+                _fail("trunk_lr", self.trunk_lr, "a positive learning rate, or null for lr")
         if self.optimizer not in OPTIMIZERS:
             _fail("optimizer", self.optimizer, f"one of {OPTIMIZERS}")
         if self.weight_decay is not None:
@@ -159,6 +169,11 @@ class TrainConfig:
         self.alpha = _number("alpha", self.alpha, minimum=0.0, maximum=1.0)
         if self.goal_mask_prob is not None:
             self.goal_mask_prob = _number("goal_mask_prob", self.goal_mask_prob, minimum=0.0, maximum=1.0)
+        if self.distance_bias_init not in ("auto", "none"):
+            try:
+                self.distance_bias_init = _number("distance_bias_init", self.distance_bias_init)
+            except ValueError:
+                _fail("distance_bias_init", self.distance_bias_init, '"auto", "none" or a number of distance categories')
         for key in ("print_log_freq", "image_log_freq", "num_images_log", "eval_freq", "checkpoint_every"):
             setattr(self, key, _integer(key, getattr(self, key), 0))
         self.keep_checkpoints = _integer("keep_checkpoints", self.keep_checkpoints, 1)

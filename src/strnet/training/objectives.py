@@ -44,6 +44,15 @@ def masked_mean(values: torch.Tensor, weights: torch.Tensor, global_weight_mean:
     return (values * weights).mean() / (global_weight_mean + EPS)
 
 
+def condition_spread(cond: torch.Tensor) -> torch.Tensor:
+    """How much the condition vectors (B, D) of a batch differ: the mean over dimensions of
+    std / mean |value| across the batch. Near 0 means the encoder ignores its input (collapse)."""
+    if cond.shape[0] < 2:
+        return torch.zeros((), device=cond.device)
+    cond = cond.float()
+    return (cond.std(dim=0) / (cond.abs().mean(dim=0) + 1e-12)).mean()
+
+
 class Objective(ABC):
     """Interface: per-sample random draws, the weights whose global means the trainer reduces, the loss."""
 
@@ -89,7 +98,8 @@ class DiffusionObjective(Objective):
         distance_error = (policy.predict_distance(cond).float().squeeze(-1) - batch["distance"].float()) ** 2
         distance_loss = masked_mean(distance_error, 1.0 - draws["goal_mask"], weight_means["distance"])
         loss = self.alpha * distance_loss + (1.0 - self.alpha) * diffusion_loss
-        return {"loss": loss, "diffusion_loss": diffusion_loss.detach(), "dist_loss": distance_loss.detach()}
+        return {"loss": loss, "diffusion_loss": diffusion_loss.detach(), "dist_loss": distance_loss.detach(),
+                "cond_spread": condition_spread(cond.detach())}
 
 
 class RegressionObjective(Objective):

@@ -17,14 +17,29 @@ from torch import nn
 from strnet.training.config import TrainConfig
 
 
-def build_optimizer(model: nn.Module, config: TrainConfig) -> torch.optim.Optimizer:
+def parameter_groups(model: nn.Module, config: TrainConfig) -> list[dict]:
+    """One group at `lr`, or two when `trunk_lr` is set: the EfficientNet trunks' parameters at
+    `trunk_lr`, everything else (fusion, heads, noise UNet) at `lr`."""
     params = [p for p in model.parameters() if p.requires_grad]
+    if config.trunk_lr is None:
+        return [{"params": params, "lr": config.lr}]
+    from strnet.models.efficientnet import EfficientNetTrunk
+
+    trunk_ids = {id(p) for m in model.modules() if isinstance(m, EfficientNetTrunk) for p in m.parameters()}
+    trunk = [p for p in params if id(p) in trunk_ids]
+    rest = [p for p in params if id(p) not in trunk_ids]
+    return [group for group in ({"params": trunk, "lr": config.trunk_lr}, {"params": rest, "lr": config.lr}) if group["params"]]
+
+
+def build_optimizer(model: nn.Module, config: TrainConfig) -> torch.optim.Optimizer:
+    groups = parameter_groups(model, config)
+    params = [p for group in groups for p in group["params"]]
     # The fused kernels (CPU and CUDA) are several times faster than the per-tensor loop and deterministic.
     fused = all(p.device.type in ("cpu", "cuda") and p.dtype in (torch.float32, torch.float16, torch.bfloat16) for p in params)
     cls = torch.optim.AdamW if config.optimizer == "adamw" else torch.optim.Adam
     # weight_decay None: torch's default of the optimiser (AdamW 0.01, Adam 0), which the reference uses.
     extra = {} if config.weight_decay is None else {"weight_decay": config.weight_decay}
-    return cls(params, lr=config.lr, fused=fused, **extra)
+    return cls(groups, lr=config.lr, fused=fused, **extra)
 
 
 def lr_factor(step: int, total_steps: int, warmup_steps: int, scheduler: str, min_ratio: float) -> float:
@@ -43,7 +58,7 @@ def build_scheduler(
 ) -> torch.optim.lr_scheduler.LambdaLR:
     warmup_steps = int(round(config.warmup_epochs * steps_per_epoch)) if config.warmup else 0
     warmup_steps = min(warmup_steps, max(0, total_steps - 1))
-    min_ratio = config.min_lr / config.lr
+    min_ratio = config.min_lr / config.lr  # every group decays to the same fraction of its lr
 
     def factor(step: int) -> float:
         return lr_factor(step, total_steps, warmup_steps, config.scheduler, min_ratio)

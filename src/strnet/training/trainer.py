@@ -71,6 +71,55 @@ def disable_dropout(model: nn.Module) -> None:
             module._global_params = params._replace(drop_connect_rate=0.0)
 
 
+class TrainingProgress:
+    """The progress bar: steps of the run, or, for a time-bounded run (`max_minutes`), seconds of
+    its budget with the step count beside them (the planned step total is meaningless there)."""
+
+    def __init__(self, tqdm, total_steps: int, step: int, max_minutes: float | None, disable: bool, desc: str) -> None:
+        self.budget_s = None if max_minutes is None else 60.0 * max_minutes
+        self.start = time.monotonic()
+        if self.budget_s is None:
+            self.bar = tqdm(total=total_steps, initial=step, disable=disable, dynamic_ncols=True, desc=desc)
+        else:
+            self.bar = tqdm(total=round(self.budget_s), disable=disable, dynamic_ncols=True, desc=desc, unit="s",
+                            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total} s of the time budget{postfix}")
+        self.step = step
+
+    def advance(self, step: int) -> None:
+        self.step = step
+        if self.budget_s is None:
+            self.bar.update(1)
+        else:
+            self.bar.n = min(self.budget_s, time.monotonic() - self.start)
+            self.bar.refresh()
+
+    def set_postfix(self, **values) -> None:
+        if self.budget_s is not None:
+            values = {"step": self.step, **values}
+        self.bar.set_postfix(**values)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def initial_distance_bias(config: RunConfig) -> float | None:
+    """The distance head's starting output for a fresh run, or None to keep the default init.
+
+    The labels lie in [min_dist_cat, max_dist_cat] (mean ~10 for 0..20) while a freshly built head
+    outputs ~0. Left there, the quickest way for the optimiser to raise the output is to inflate a
+    constant part of the condition vector, which washes out its dependence on the images: the
+    condition's per-sample spread fell from 0.42 to 0.01 within 100 steps and the head ended at the
+    mean label (64 fixed samples, NoMaD, lr 1e-4). Starting the bias in the middle of the label
+    range removes that pull (the same run: MSE 39 -> 7, spread 0.87).
+    """
+    value = config.train.distance_bias_init
+    if value == "none":
+        return None
+    if value == "auto":
+        return (config.sampling.min_dist_cat + config.sampling.max_dist_cat) / 2
+    return float(value)
+
+
 def _eval_subset(dataset, fraction: float, seed: int):
     """A fixed, seeded subset of a test split (the reference's eval_fraction)."""
     count = max(1, math.ceil(fraction * len(dataset)))
@@ -149,6 +198,9 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
     policy = build_policy_from_config(config.policy)
     if not tc.dropout:
         disable_dropout(policy)
+    bias = initial_distance_bias(config)
+    if bias is not None:  # a resumed run loads its trained bias below
+        nn.init.constant_(policy.distance_output_layer().bias, bias)
     policy.to(device)
     if tc.sync_batchnorm and ctx.enabled and device.type == "cuda":
         policy = nn.SyncBatchNorm.convert_sync_batchnorm(policy)
@@ -248,7 +300,7 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
         logger.image(step, "train/samples", path)
 
     # ---- the loop
-    bar = tqdm(total=total_steps, initial=step, disable=not (ctx.is_main and tc.progress_bar), dynamic_ncols=True, desc=config.arch)
+    bar = TrainingProgress(tqdm, total_steps, step, tc.max_minutes, disable=not (ctx.is_main and tc.progress_bar), desc=config.arch)
     window: dict[str, torch.Tensor] = defaultdict(lambda: torch.zeros((), device=device))
     window_steps, window_time, data_time = 0, time.perf_counter(), 0.0
     deadline = time.monotonic() + 60.0 * tc.max_minutes if tc.max_minutes is not None else None
@@ -284,7 +336,7 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
                 if ema is not None:
                     ema.update(policy)
                 step += 1
-                bar.update(1)
+                bar.advance(step)
                 for key, value in out.items():
                     window[key] = window[key] + value.detach().float()
                 window_steps += 1
@@ -299,7 +351,7 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
                     totals = ctx.all_reduce_sum(torch.stack([window[k] for k in names])) / (ctx.world_size * window_steps)
                     elapsed = time.perf_counter() - window_time
                     row = {k: float(v) for k, v in zip(names, totals)}
-                    row.update(lr=scheduler.get_last_lr()[0], samples_per_s=window_steps * tc.batch_size / elapsed,
+                    row.update(lr=scheduler.get_last_lr()[-1], samples_per_s=window_steps * tc.batch_size / elapsed,
                                data_wait_frac=data_time / elapsed)
                     logger.scalars(step, step // steps_per_epoch, "train", row)
                     bar.set_postfix(loss=f"{row['loss']:.4g}", lr=f"{row['lr']:.3g}", samples_s=f"{row['samples_per_s']:.1f}")
