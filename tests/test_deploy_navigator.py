@@ -132,3 +132,21 @@ def test_subgoal_hook_perturbs_the_subgoal():
     assert decision.closest_node == 4 and decision.subgoal == 6
     navigator.subgoal_hook = lambda node, num_nodes: node - 1
     assert navigator.step(_level(4)).subgoal == 3
+
+
+def test_a_known_closest_node_replaces_the_learned_localisation():
+    """step(frame, closest_node=k): window centred on k, closest k, subgoal k + 1, distances still reported."""
+    topomap = Topomap.from_frames([_level(i) for i in range(10)])
+    navigator = Navigator(LineBackend(), NavigatorConfig(radius=2, close_threshold=0.0))
+    navigator.reset(topomap)
+    decision = navigator.step(_level(1), closest_node=6)  # the image says node 1; the given node wins
+    assert decision.window == (4, 8) and decision.closest_node == 6 and decision.subgoal == 7
+    assert len(decision.distances) == 5 and int(np.argmin(decision.distances)) == 0
+    decision = navigator.step(_level(9), closest_node=9)
+    assert decision.window == (7, 9) and decision.subgoal == 9 and decision.reached
+    assert navigator.step(_level(9)).closest_node == 9  # without it, the learned arg-min again
+    with pytest.raises(ValueError, match="closest_node=10"):
+        navigator.step(_level(9), closest_node=10)
+    navigator.reset(_level(3))  # an image goal has no nodes
+    with pytest.raises(ValueError, match="topomap"):
+        navigator.step(_level(3), closest_node=0)

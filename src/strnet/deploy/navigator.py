@@ -9,6 +9,9 @@ Reference semantics (visualnav-transformer `deployment/src/navigate.py`, `explor
   or the next node of the window when its distance is below `close_threshold`; `reached` when the
   closest node is the last node. (The reference window reaches one node further ahead, to
   closest + radius + 1; we use the symmetric window, docs/design.md section 11.)
+- a known closest node (`step(frame, closest_node=k)`, e.g. the benchmark's oracle localisation from
+  the simulator's pose) replaces the arg-min: the window is centred on it and the subgoal is the
+  next node, so the distance head chooses nothing (its distances are still computed and returned).
 - goal image: the same with a one-node map; `reached` when the predicted distance is below
   `goal_threshold`.
 - explore: the goal is masked (NoMaD's key padding; STRNet's learned null token, our extension) with
@@ -169,11 +172,20 @@ class Navigator:
     # ---------------------------------------------------------------------------------------------
     # The control step
 
-    def step(self, frame: Any) -> Decision:
-        """Add the newest camera frame (PIL, (H, W, 3) uint8, or encoded bytes) and decide."""
+    def step(self, frame: Any, closest_node: int | None = None) -> Decision:
+        """Add the newest camera frame (PIL, (H, W, 3) uint8, or encoded bytes) and decide.
+
+        `closest_node` (topomap only): the closest node known from elsewhere, used instead of the
+        distance head's arg-min; the subgoal is then the next node.
+        """
         config = self.config
         if self.task == "none":
             raise ValueError(f"{self.backend.arch} cannot explore (no goal masking): call reset(topomap or goal image) first")
+        if closest_node is not None:
+            if self.task != "topomap" or not 0 <= closest_node <= self.topomap.last_node:
+                last = self.topomap.last_node if self.topomap is not None else None
+                raise ValueError(f"closest_node={closest_node} needs a topomap goal with that node (task {self.task!r}, last node {last})")
+            self.closest_node = int(closest_node)
         array = prepare_frame(frame, self.backend.image_size, f"frame {self.steps}")
         self.cache.push(array, self.backend.encode_observations if config.mode == "cached" else _no_features)
         step = self.steps
@@ -191,8 +203,12 @@ class Navigator:
             start, end = self._window()
             cond = self._condition(self.goal_frames[start : end + 1], masked=False)
             distances = self.backend.predict_distance(cond)
-            best = int(np.argmin(distances))
-            subgoal_index = min(best + int(distances[best] < config.close_threshold), len(distances) - 1)
+            if closest_node is None:
+                best = int(np.argmin(distances))
+                subgoal_index = min(best + int(distances[best] < config.close_threshold), len(distances) - 1)
+            else:
+                best = self.closest_node - start
+                subgoal_index = min(best + 1, len(distances) - 1)
             if self.subgoal_hook is not None and self.task == "topomap":
                 node = int(self.subgoal_hook(start + subgoal_index, len(self.goal_frames)))
                 subgoal_index = min(max(node - start, 0), end - start)

@@ -1,6 +1,8 @@
-"""Evaluation: closed-loop benchmark runner, tasks, measures and report (DESIGN.md section 7).
+"""Evaluation: closed-loop benchmark runner, tasks, measures and report (docs/design.md, "Closed-loop benchmark").
 
 Modules: `metrics` (pure metric functions and measures), `tasks` (task specs and seeded episodes),
 `agents` (agent interface, expert and random agents), `policy_agent` (a strnet policy through the
-section-6 deployment loop), `runner` (episode loop), `report` (tables and plots), `commands` (`strnet bench`).
+section-6 deployment loop), `runner` (episode loop), `report` (tables and plots), `commands` (`strnet bench`);
+`offline` and `localisation` (the losses and the topological-map localisation of `strnet eval`,
+`eval_commands`).
 """

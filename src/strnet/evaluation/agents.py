@@ -39,12 +39,17 @@ class Agent(abc.ABC):
 
     privileged = False
     needs_images = True
+    localisation: str | None = None  # "learned" / "oracle" for agents that localise on the topological map
 
     def __init__(self) -> None:
         self.done = False
 
     def reset(self, info: EpisodeInfo) -> None:
         self.done = False
+
+    def episode_extras(self) -> dict[str, Any]:
+        """Agent-specific figures of the episode just run, added to its record."""
+        return {}
 
     @abc.abstractmethod
     def act(self, observation: dict[str, Any]) -> tuple[float, float]:

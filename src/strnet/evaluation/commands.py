@@ -1,10 +1,17 @@
-"""`strnet bench`: closed-loop benchmark of a policy checkpoint, the expert or a random agent."""
+"""`strnet bench`: closed-loop benchmark of a policy checkpoint, the expert or a random agent.
+
+`--localisation oracle` runs a learned policy with the simulator's true closest node in place of its
+distance head (`strnet.evaluation.policy_agent`), so that action quality and localisation quality are
+measured apart; the summary's title and rows name the mode.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 from pathlib import Path
+
+from strnet.evaluation.policy_agent import LOCALISATION_MODES
 
 
 def register(subparsers) -> None:
@@ -19,6 +26,8 @@ def register(subparsers) -> None:
     p.add_argument("--image-size", nargs=2, type=int, default=[96, 96], metavar=("W", "H"))
     p.add_argument("--device", default="cpu")
     p.add_argument("--num-samples", type=int, default=8, help="action samples per step (policy agents)")
+    p.add_argument("--localisation", default="learned", choices=LOCALISATION_MODES,
+                   help="policy agents: closest node from the distance head (learned) or the simulator's pose (oracle)")
     p.add_argument("--plots", type=int, default=6, help="episodes plotted per task and environment (0: none)")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads for a policy (1 avoids contention with the software renderer's threads)")
@@ -26,15 +35,20 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def build_agent(spec: str, arch: str | None, device: str, num_samples: int):
+def build_agent(spec: str, arch: str | None, device: str, num_samples: int, localisation: str = "learned"):
+    """-> (agent, label for the report)."""
     from strnet.evaluation.agents import AGENTS
 
     if spec in AGENTS:
+        if localisation != "learned":
+            raise ValueError(f"--localisation {localisation} applies to a learned policy; the {spec!r} agent does not use "
+                             "the distance head (the expert localises with the true pose, the random agent not at all)")
         return AGENTS.build(spec), spec
     from strnet.evaluation.policy_agent import NavigationConfig, PolicyAgent, load_policy
 
     policy = load_policy(spec, arch, device)
-    return PolicyAgent(policy, NavigationConfig(num_samples=num_samples), device=device), Path(spec).name
+    agent = PolicyAgent(policy, NavigationConfig(num_samples=num_samples, localisation=localisation), device=device)
+    return agent, f"{Path(spec).name}, {localisation} localisation"
 
 
 def run(args) -> int:
@@ -52,14 +66,14 @@ def run(args) -> int:
     import torch
 
     torch.set_num_threads(args.threads)
-    agent, label = build_agent(args.policy, args.arch, args.device, args.num_samples)
+    agent, label = build_agent(args.policy, args.arch, args.device, args.num_samples, args.localisation)
     sim = NavSim(SimConfig(image_size=tuple(args.image_size)), render=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "episodes.jsonl", "w") as f:
         records = run_tasks(sim, agent, tasks, on_record=lambda r: (f.write(json.dumps(r) + "\n"), f.flush()),
                             progress=not args.no_progress)
-    rows = write_summary(out, records, title=f"strnet bench: {label}")
+    rows = write_summary(out, records, title=f"strnet bench: {label}", localisation=agent.localisation)
     if args.plots > 0:
         for task in tasks:
             chosen = [r for r in records if r["task"] == task.name and r["env"] == task.env]

@@ -5,6 +5,11 @@
     strnet eval CHECKPOINT --data DATA_DIR [--split-folder SPLIT] [--dataset-name recon]
     strnet eval official.pth --data nomad.yaml           a reference checkpoint (layout detected)
 
+Beside the losses it reports topological-map localisation on the same split (`loc_*` keys, defined
+in `strnet.evaluation.localisation`): maps of every --topomap-every-th frame of each trajectory (default:
+the benchmark's 1 m node spacing), searched in a window of --localisation-radius nodes (default: the
+Navigator's 4) around the true closest node; --no-localisation skips it.
+
 The checkpoint may be a run folder (latest checkpoint), a checkpoint folder, a `.safetensors` file
 written by `strnet train`, or a reference `.pth`. The sampling settings (context size, horizon, image
 size) come from the model; the distance ranges from the run's config or the --data YAML.
@@ -18,6 +23,8 @@ import json
 import tempfile
 from pathlib import Path
 from typing import Any
+
+from strnet.evaluation.localisation import NAVIGATOR_RADIUS
 
 
 def _load_policy(args: argparse.Namespace):
@@ -78,7 +85,9 @@ def _eval(args: argparse.Namespace) -> int:
 
     from strnet.data.config import SamplingConfig, datasets_from_training_config
     from strnet.data.dataset import GNMDataset
-    from strnet.evaluation.offline import evaluate, format_table
+    from strnet.evaluation.localisation import METRICS as LOCALISATION_METRICS
+    from strnet.evaluation.localisation import evaluate_localisation
+    from strnet.evaluation.offline import TABLE_METRICS, evaluate, format_table
 
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
     policy, info, run_raw = _load_policy(args)
@@ -96,6 +105,11 @@ def _eval(args: argparse.Namespace) -> int:
             results[dataset.name] = evaluate(
                 policy, batches, num_samples=args.num_samples, seed=args.seed, goal_mask_prob=goal_mask_prob, max_batches=args.max_batches,
             )
+            if args.localisation:
+                results[dataset.name].update(evaluate_localisation(
+                    policy, split, every=args.topomap_every, radius=args.localisation_radius, batch_size=args.batch_size,
+                    max_trajectories=args.localisation_trajectories,
+                ))
     if not results:
         raise ValueError(f"no dataset has a {args.split!r} split to evaluate")
     report = {
@@ -108,14 +122,17 @@ def _eval(args: argparse.Namespace) -> int:
         out = source.parent / f"eval-{args.split}.json" if info["weights"] != "official" else Path(f"eval-{source.stem}.json")
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     Path(out).write_text(json.dumps(report, indent=2, allow_nan=True))
-    print(format_table(results))
+    print(format_table(results, TABLE_METRICS))
+    if args.localisation:
+        print("topological-map localisation (loc_radius -1: every node)")
+        print(format_table(results, (*LOCALISATION_METRICS, "loc_every", "loc_radius")))
     print(f"wrote {out}")
     return 0
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "eval", help="offline metrics (noise loss under goal masks, sampled-action MSE, cosine similarity, distance MSE)",
+        "eval", help="offline metrics (noise loss under goal masks, sampled-action MSE, cosine similarity, distance MSE, localisation)",
         description="Evaluate a run, checkpoint or reference .pth on GNM test splits; writes JSON and prints a table.",
     )
     p.add_argument("checkpoint", help="run folder, checkpoint folder, .safetensors or reference .pth")
@@ -136,4 +153,28 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--arch", default=None, help="reference .pth only: expected architecture (detected otherwise)")
     p.add_argument("--trust-pickle", action="store_true", help="reference .pth only: allow a pickled ViNT checkpoint")
     p.add_argument("--device", default=None)
+    p.add_argument("--localisation", action=argparse.BooleanOptionalAction, default=True,
+                   help="report topological-map localisation (top-1, within one node, Spearman) on the split")
+    p.add_argument("--topomap-every", type=_positive_int, default=None, metavar="K",
+                   help="frames between map nodes (default: the benchmark's 1 m node spacing / the dataset's metric_waypoint_spacing)")
+    p.add_argument("--localisation-radius", type=_radius, default=NAVIGATOR_RADIUS, metavar="R|all",
+                   help="candidate nodes: true closest -R .. +R (the Navigator's window), or 'all' for every node of the map")
+    p.add_argument("--localisation-trajectories", type=_positive_int, default=None, metavar="N",
+                   help="localise on the first N trajectories of each split only (default: all)")
     p.set_defaults(func=_eval)
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text}")
+    return value
+
+
+def _radius(text: str) -> int | None:
+    if text == "all":
+        return None
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected 'all' or an integer >= 0, got {text}")
+    return value

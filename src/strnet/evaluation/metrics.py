@@ -1,4 +1,4 @@
-"""Closed-loop navigation metrics (DESIGN.md section 7): pure functions and habitat-style measures.
+"""Closed-loop navigation metrics (docs/design.md, "Closed-loop benchmark"): pure functions and habitat-style measures.
 
 Pure functions work on plain numbers/arrays and are what the tests check by hand. Measures wrap them
 as small objects with `reset(episode)`, `update(step)` and `value()` so the runner stays generic;

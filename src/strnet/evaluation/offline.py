@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
-from typing import Any, Iterable, Mapping
+from typing import Any, Iterable, Mapping, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -41,6 +41,7 @@ TABLE_METRICS = (
     "gc_waypoint_cos", "uc_waypoint_cos", "gc_trajectory_cos", "uc_trajectory_cos", "action_loss", "gc_angle_cos",
     "samples",
 )
+INTEGER_METRICS = ("samples", "loc_frames", "loc_pairs", "loc_every", "loc_radius")
 
 
 def batch_to_device(batch: Mapping[str, Any], device: torch.device) -> dict[str, Any]:
@@ -150,9 +151,11 @@ def evaluate(
     return {**sums.means(), "samples": float(samples), "action_samples": float(action_samples)}
 
 
-def format_table(results: Mapping[str, Mapping[str, float]]) -> str:
-    """{row name: metrics} -> a fixed-width text table with one row per dataset/checkpoint."""
-    columns = [m for m in TABLE_METRICS if any(m in r for r in results.values())]
+def format_table(results: Mapping[str, Mapping[str, float]], metrics: Sequence[str] = TABLE_METRICS) -> str:
+    """{row name: metrics} -> a fixed-width text table with one row per dataset/checkpoint.
+
+    Columns are the `metrics` that some row has; counts (`samples`, `loc_frames`, ...) print as integers."""
+    columns = [m for m in metrics if any(m in r for r in results.values())]
     width = max([len(n) for n in results] + [7])
     header = f"{'':<{width}}  " + "  ".join(f"{c:>17}" for c in columns)
     lines = [header]
@@ -160,6 +163,6 @@ def format_table(results: Mapping[str, Mapping[str, float]]) -> str:
         cells = []
         for c in columns:
             value = metrics.get(c)
-            cells.append(f"{'-':>17}" if value is None else (f"{int(value):>17d}" if c == "samples" else f"{value:>17.5g}"))
+            cells.append(f"{'-':>17}" if value is None else (f"{int(value):>17d}" if c in INTEGER_METRICS else f"{value:>17.5g}"))
         lines.append(f"{name:<{width}}  " + "  ".join(cells))
     return "\n".join(lines)

@@ -1,12 +1,21 @@
 """A learned strnet policy as a benchmark agent, driven by the deployment `Navigator`.
 
-The closed loop is exactly what a robot runs (DESIGN.md section 6; `strnet.deploy.navigator`): the
+The closed loop is exactly what a robot runs (docs/design.md, "Deployment"; `strnet.deploy.navigator`): the
 frame-feature cache, localisation over topological-map nodes closest-r..closest+r with the distance
 head, the subgoal (closest node, or the next one when it is within `close_threshold`), sampled
 trajectories, waypoint `waypoint_index` of sample 0 scaled by max_v / frame_rate, and the reference PD
 rule. The only benchmark-specific piece is the noisy_subgoal task's perturbation of the chosen node,
 passed to the Navigator as its `subgoal_hook`. The goal counts as reached when the closest node is the
 last one.
+
+Localisation (`NavigationConfig.localisation`, `strnet bench --localisation`):
+- "learned" (default): the distance head localises, as on a robot;
+- "oracle": the agent is privileged and the simulator's pose localises instead: the closest node is
+  the node nearest to the robot within the Navigator's window (`localisation.nearest_node`, as the
+  expert localises), the subgoal is the next node, and the agent never declares arrival (the
+  runner's success radius ends the episode), so only the actions towards each subgoal are learned.
+  Each episode record also gets `learned_top1`: the fraction of steps at which the distance head's
+  arg-min over the window picked that true node.
 """
 
 from __future__ import annotations
@@ -17,20 +26,27 @@ from typing import Any
 import numpy as np
 
 from strnet.evaluation.agents import Agent, EpisodeInfo, SubgoalNoise
+from strnet.evaluation.localisation import nearest_node
+
+LOCALISATION_MODES = ("learned", "oracle")
 
 
 @dataclass(frozen=True)
 class NavigationConfig:
-    """Deployment knobs (reference defaults): search radius r, close threshold (frames), samples, waypoint index."""
+    """Deployment knobs (reference defaults): search radius r, close threshold (frames), samples, waypoint
+    index; and where localisation comes from ("learned" or "oracle", see the module docstring)."""
 
     radius: int = 4
     close_threshold: float = 3.0
     num_samples: int = 8
     waypoint_index: int = 2
+    localisation: str = "learned"
 
     def __post_init__(self) -> None:
         if self.radius < 1 or self.close_threshold < 0 or self.num_samples < 1 or self.waypoint_index < 0:
             raise ValueError(f"invalid navigation config {self}")
+        if self.localisation not in LOCALISATION_MODES:
+            raise ValueError(f"localisation={self.localisation!r} is not one of {LOCALISATION_MODES}")
 
 
 def load_policy(spec: str, arch: str | None = None, device: str = "cpu"):
@@ -52,6 +68,8 @@ class PolicyAgent(Agent):
 
         self.backend = TorchBackend(policy, device=device)
         self.navigation = navigation
+        self.localisation = navigation.localisation
+        self.privileged = navigation.localisation == "oracle"  # the runner then passes the true pose
         self.last_waypoints: np.ndarray | None = None
 
     def reset(self, info: EpisodeInfo) -> None:
@@ -77,13 +95,27 @@ class PolicyAgent(Agent):
         self.navigator.reset(Topomap(images=[np.asarray(img) for img in info.node_images]))
         self.robot_config = config.robot
         self.last_waypoints = None
+        self.node_positions = np.asarray(info.node_poses, dtype=float)[:, :2]
+        self.true_node = 0
+        self.learned_hits = self.localised_steps = 0
 
     def act(self, observation: dict[str, Any]) -> tuple[float, float]:
         from strnet.deploy.pd_controller import pd_command
 
-        decision = self.navigator.step(np.asarray(observation["rgb"]))
+        oracle = self.localisation == "oracle"
+        if oracle:
+            self.true_node = nearest_node(observation["pose"], self.node_positions, self.true_node, self.navigation.radius)
+        decision = self.navigator.step(np.asarray(observation["rgb"]), closest_node=self.true_node if oracle else None)
         self.last_waypoints = decision.trajectories[0]
-        if decision.reached:
+        if oracle:
+            self.localised_steps += 1
+            self.learned_hits += int(decision.window[0] + int(np.argmin(decision.distances)) == self.true_node)
+        elif decision.reached:
             self.done = True
         robot = self.robot_config
         return pd_command(decision.waypoint, robot.max_v, robot.max_w, robot.dt)
+
+    def episode_extras(self) -> dict[str, Any]:
+        if self.localisation != "oracle":
+            return {}
+        return {"learned_top1": self.learned_hits / self.localised_steps if self.localised_steps else float("nan")}

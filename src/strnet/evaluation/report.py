@@ -2,7 +2,9 @@
 
 The table reports, per task and environment, success rate (SR, %), collisions per episode, path
 length (m, mean +- std over successful episodes) and SPL, as the paper's closed-loop tables do;
-`comparison_markdown` puts several policies side by side (one row per policy).
+`comparison_markdown` puts several policies side by side (one row per policy). Rows carry the agent's
+localisation mode ("learned", "oracle", or None for agents that do not localise on the map) and, in
+oracle mode, `learned_top1`: how often the distance head would have picked the true node.
 """
 
 from __future__ import annotations
@@ -22,8 +24,10 @@ def summary_table(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         groups.setdefault((r["task"], r["env"]), []).append(r)
     rows = []
     for (task, env), group in groups.items():
-        row = {"task": task, "env": env, **summarize(group)}
+        row = {"task": task, "env": env, **summarize(group), "localisation": group[0].get("localisation")}
         steps = sum(r["steps"] for r in group)
+        if any("learned_top1" in r for r in group):
+            row["learned_top1"] = float(sum(r["learned_top1"] * r["steps"] for r in group) / max(steps, 1))  # over all steps
         agent_s = sum(r["agent_time_s"] for r in group)
         sim_s = sum(r["sim_time_s"] for r in group)
         row["steps"] = steps
@@ -38,16 +42,19 @@ def _fmt(value: float, spec: str) -> str:
 
 
 def summary_markdown(rows: Sequence[dict[str, Any]], title: str = "") -> str:
+    """The table; with oracle localisation a last column gives the distance head's top-1 over the steps."""
     lines = [f"### {title}", ""] if title else []
+    top1 = any("learned_top1" in r for r in rows)
     lines += [
-        "| Task | Env | Episodes | SR (%) | Collisions | Path length (m) | SPL | Control steps/s |",
-        "|---|---|---:|---:|---:|---:|---:|---:|",
+        "| Task | Env | Episodes | SR (%) | Collisions | Path length (m) | SPL | Control steps/s |" + (" Learned top-1 (%) |" if top1 else ""),
+        "|---|---|---:|---:|---:|---:|---:|---:|" + ("---:|" if top1 else ""),
     ]
     for r in rows:
         pl = "-" if math.isnan(r["path_length_mean"]) else f"{r['path_length_mean']:.2f} ± {r['path_length_std']:.2f}"
         lines.append(
             f"| {r['task']} | {r['env']} | {r['episodes']} | {100 * r['success_rate']:.0f} | {_fmt(r['collisions'], '.2f')} | "
             f"{pl} | {_fmt(r['spl'], '.2f')} | {_fmt(r['control_steps_per_s'], '.0f')} |"
+            + (f" {_fmt(100 * r['learned_top1'] if 'learned_top1' in r else None, '.0f')} |" if top1 else "")
         )
     return "\n".join(lines) + "\n"
 
@@ -68,15 +75,17 @@ def comparison_markdown(tables: dict[str, Sequence[dict[str, Any]]]) -> str:
         for key in columns:
             r = by_key.get(key)
             cells.append("-" if r is None else f"{100 * r['success_rate']:.0f} / {r['spl']:.2f} / {r['collisions']:.2f}")
+        if any(r.get("localisation") == "oracle" for r in rows):
+            name = f"{name} (oracle localisation)"
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
-def write_summary(out_dir: Path, records: Sequence[dict[str, Any]], title: str = "") -> list[dict[str, Any]]:
+def write_summary(out_dir: Path, records: Sequence[dict[str, Any]], title: str = "", localisation: str | None = None) -> list[dict[str, Any]]:
     """Write summary.json and summary.md into `out_dir`; returns the rows."""
     rows = summary_table(records)
     out_dir = Path(out_dir)
-    (out_dir / "summary.json").write_text(json.dumps({"title": title, "rows": rows}, indent=2))
+    (out_dir / "summary.json").write_text(json.dumps({"title": title, "localisation": localisation, "rows": rows}, indent=2))
     (out_dir / "summary.md").write_text(summary_markdown(rows, title))
     return rows
 

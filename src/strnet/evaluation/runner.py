@@ -87,6 +87,8 @@ def run_episode(sim, agent: Agent, episode: Episode) -> dict[str, Any]:
         "goal": [float(v) for v in episode.goal],
         "route": np.round(episode.route, 3).tolist(),
         "trajectory": np.round(np.stack(trajectory), 3).tolist(),
+        "localisation": agent.localisation,
+        **agent.episode_extras(),
     }
 
 

@@ -1,4 +1,4 @@
-"""Benchmark tasks (DESIGN.md section 7): basic, adaptation, long_range and noisy_subgoal, each indoor
+"""Benchmark tasks (docs/design.md, "Closed-loop benchmark"): basic, adaptation, long_range and noisy_subgoal, each indoor
 and outdoor, and the seeded episodes they expand to.
 
 - ``basic``: short routes (3-10 m) in the training scene families.

@@ -1,0 +1,93 @@
+"""`strnet bench --localisation oracle`: the simulator's true closest node replaces the distance head."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from test_deploy_support import save_checkpoint, tiny_policy
+
+from strnet.cli import main
+from strnet.evaluation.localisation import nearest_node
+from strnet.evaluation.policy_agent import NavigationConfig, PolicyAgent
+from strnet.evaluation.report import comparison_markdown
+from strnet.evaluation.runner import run_episode
+from strnet.evaluation.tasks import build_task, make_episode
+from strnet.sim.env import NavSim, SimConfig
+
+
+@pytest.fixture(scope="module")
+def sim():
+    return NavSim(SimConfig(image_size=(32, 32)), render=True)
+
+
+def test_oracle_agent_follows_the_true_closest_node(sim):
+    agent = PolicyAgent(tiny_policy("nomad"), NavigationConfig(num_samples=2, localisation="oracle"))
+    assert agent.privileged and agent.localisation == "oracle"
+    episode = dataclasses.replace(make_episode(build_task("basic", "indoor"), 0, sim.config), max_steps=25)
+    given = []  # (closest_node passed to the Navigator, its decision's closest node, subgoal) per step
+    original_reset = agent.reset
+
+    def reset(info):
+        original_reset(info)
+        step = agent.navigator.step
+
+        def spy(frame, closest_node=None):
+            decision = step(frame, closest_node=closest_node)
+            given.append((closest_node, decision.closest_node, decision.subgoal))
+            return decision
+
+        agent.navigator.step = spy
+
+    agent.reset = reset
+    record = run_episode(sim, agent, episode)
+    # The pose before each act is trajectory[i]; the oracle's node is the nearest one in the window.
+    node, expected = 0, []
+    for pose in record["trajectory"][: len(given)]:
+        node = nearest_node(np.array(pose), episode.nodes, node, agent.navigation.radius)
+        expected.append(node)
+    assert [g[0] for g in given] == expected
+    assert all(closest == oracle and subgoal == min(oracle + 1, len(episode.nodes) - 1) for oracle, closest, subgoal in given)
+    assert record["localisation"] == "oracle" and 0.0 <= record["learned_top1"] <= 1.0
+    assert record["failure"] != "missed_goal"  # the oracle never declares arrival; the success radius does
+
+
+def test_learned_agent_records_its_mode(sim):
+    agent = PolicyAgent(tiny_policy("nomad"), NavigationConfig(num_samples=2))
+    assert not agent.privileged and agent.localisation == "learned"
+    episode = dataclasses.replace(make_episode(build_task("basic", "outdoor"), 0, sim.config), max_steps=5)
+    record = run_episode(sim, agent, episode)
+    assert record["localisation"] == "learned" and "learned_top1" not in record
+
+
+def test_navigation_config_rejects_an_unknown_mode():
+    with pytest.raises(ValueError, match="localisation='gps'"):
+        NavigationConfig(localisation="gps")
+
+
+def test_bench_cli_oracle_end_to_end(tmp_path):
+    checkpoint = save_checkpoint(tiny_policy("strnet"), tmp_path / "policy")
+    out = tmp_path / "bench"
+    rc = main(["bench", "--policy", str(checkpoint), "--localisation", "oracle", "--task", "basic", "--env", "indoor",
+               "--episodes", "1", "--out", str(out), "--image-size", "32", "32", "--num-samples", "2", "--plots", "0",
+               "--no-progress"])
+    assert rc == 0
+    records = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    assert len(records) == 1 and records[0]["localisation"] == "oracle" and "learned_top1" in records[0]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["localisation"] == "oracle" and "oracle localisation" in summary["title"]
+    row = summary["rows"][0]
+    assert row["localisation"] == "oracle" and 0.0 <= row["learned_top1"] <= 1.0
+    markdown = (out / "summary.md").read_text()
+    assert "oracle localisation" in markdown and "Learned top-1 (%)" in markdown
+    assert "(oracle localisation)" in comparison_markdown({"strnet": summary["rows"]})
+
+
+def test_bench_cli_refuses_oracle_for_reference_agents(tmp_path, capsys):
+    rc = main(["bench", "--policy", "random", "--localisation", "oracle", "--episodes", "1", "--out", str(tmp_path / "b"),
+               "--no-progress"])
+    assert rc == 2 and "applies to a learned policy" in capsys.readouterr().err
+    assert not (tmp_path / "b").exists()
