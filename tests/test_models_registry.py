@@ -15,7 +15,7 @@ VARIANTS = [(arch, {}) for arch in list_policies()] + [
     ("strnet", {"temporal_fusion": False}),
     ("strnet", {"spatial_aggregation": False, "temporal_fusion": False}),
     ("nomad", {"context_size": 0}),
-]
+] + [(arch, {"obs_encoder": "convnet-small"}) for arch in list_policies()]
 
 
 def _inputs(policy, batch=3, seed=0):
@@ -124,3 +124,18 @@ def test_vint_angles_are_unit_vectors_and_positions_cumulative():
         _, actions = vint(obs, goal)
     torch.testing.assert_close(actions[..., 2:].norm(dim=-1), torch.ones(2, 5))
     torch.testing.assert_close(actions[..., :2], raw[..., :2].cumsum(dim=1))
+
+
+def test_unknown_trunk_is_a_clear_error():
+    with pytest.raises(ValueError, match="obs_encoder='resnet-9'.*convnet-small"):
+        strnet.build_policy("nomad", obs_encoder="resnet-9")
+
+
+@pytest.mark.parametrize("arch", list_policies())
+def test_light_trunk_replaces_both_trunks(arch):
+    from strnet.models.trunks import SmallConvTrunk, trunk_modules
+
+    policy = strnet.build_policy(arch, obs_encoder="convnet-small", **SMALL)
+    trunks = trunk_modules(policy)
+    assert len(trunks) == 2 and all(isinstance(t, SmallConvTrunk) for t in trunks)
+    assert sum(p.numel() for t in trunks for p in t.parameters()) < 3_000_000

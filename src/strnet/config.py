@@ -44,8 +44,10 @@ class PolicyConfig:
             _fail(self, "len_traj_pred", self.len_traj_pred, "an integer >= 1")
         if len(self.image_size) != 2 or min(self.image_size) < 32:
             _fail(self, "image_size", self.image_size, "[width, height], each at least 32 pixels")
-        if not self.obs_encoder.startswith("efficientnet-b"):
-            _fail(self, "obs_encoder", self.obs_encoder, "an efficientnet-pytorch name such as 'efficientnet-b0'")
+        from strnet.models.trunks import TRUNKS, is_known_trunk
+
+        if not isinstance(self.obs_encoder, str) or not is_known_trunk(self.obs_encoder):
+            _fail(self, "obs_encoder", self.obs_encoder, f"an efficientnet-pytorch name such as 'efficientnet-b0', or one of {TRUNKS.names()}")
 
     def to_dict(self) -> dict[str, Any]:
         data = dataclasses.asdict(self)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from strnet.models.efficientnet import EfficientNetTrunk
+from strnet.models.trunks import build_trunk
 from strnet.models.encoder import FactorisedEncoder
 from strnet.models.transformer import PositionalEncoding, pre_norm_transformer
 
@@ -31,9 +31,9 @@ class NoMaDEncoder(FactorisedEncoder):
         super().__init__()
         self.context_size = context_size
         self.encoding_size = self.token_size = encoding_size
-        num_features = EfficientNetTrunk.num_features
-        self.obs_encoder = EfficientNetTrunk.create(3, group_norm=True, dropout=True, model_name=obs_encoder)
-        self.goal_encoder = EfficientNetTrunk.create(6, group_norm=True, dropout=True, model_name=obs_encoder)
+        self.obs_encoder = build_trunk(obs_encoder, 3, group_norm=True, dropout=True)
+        self.goal_encoder = build_trunk(obs_encoder, 6, group_norm=True, dropout=True)
+        num_features = self.obs_encoder.num_features
         self.compress_obs_enc = nn.Linear(num_features, encoding_size)
         self.compress_goal_enc = nn.Linear(num_features, encoding_size)
         tokens = context_size + 2

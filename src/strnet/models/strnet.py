@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from strnet.models.efficientnet import EfficientNetTrunk
+from strnet.models.trunks import build_trunk
 from strnet.models.encoder import FactorisedEncoder
 
 SOFT_EDGE_TEMPERATURE = 0.1
@@ -216,10 +216,10 @@ class STRNetEncoder(FactorisedEncoder):
         super().__init__()
         self.context_size = context_size
         self.encoding_size = self.token_size = encoding_size
-        num_features = EfficientNetTrunk.num_features
-        self.obs_encoder = EfficientNetTrunk.create(3, group_norm=True, dropout=False, model_name=obs_encoder)
+        self.obs_encoder = build_trunk(obs_encoder, 3, group_norm=True, dropout=False)
+        num_features = self.obs_encoder.num_features
         self.obs_adapter = _adapter(num_features, encoding_size)
-        self.goal_encoder = EfficientNetTrunk.create(6, group_norm=True, dropout=False, model_name=obs_encoder)
+        self.goal_encoder = build_trunk(obs_encoder, 6, group_norm=True, dropout=False)
         self.goal_adapter = _adapter(num_features, encoding_size)
         blocks = []
         if spatial_aggregation or temporal_fusion:

@@ -13,7 +13,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from strnet.models.efficientnet import EfficientNetTrunk
+from strnet.models.trunks import build_trunk
 from strnet.models.encoder import FactorisedEncoder
 from strnet.models.transformer import PositionalEncoding, pre_norm_transformer
 
@@ -59,11 +59,9 @@ class ViNT(FactorisedEncoder):
         self.late_fusion = late_fusion
         self.obs_encoding_size = self.token_size = obs_encoding_size
         self.num_action_params = 4 if learn_angle else 2
-        num_features = EfficientNetTrunk.num_features
-        self.obs_encoder = EfficientNetTrunk.create(3, group_norm=False, dropout=True, model_name=obs_encoder)
-        self.goal_encoder = EfficientNetTrunk.create(
-            3 if late_fusion else 6, group_norm=False, dropout=True, model_name=obs_encoder
-        )
+        self.obs_encoder = build_trunk(obs_encoder, 3, group_norm=False, dropout=True)
+        self.goal_encoder = build_trunk(obs_encoder, 3 if late_fusion else 6, group_norm=False, dropout=True)
+        num_features = self.obs_encoder.num_features
         self.compress_obs_enc = nn.Linear(num_features, obs_encoding_size)
         self.compress_goal_enc = nn.Linear(num_features, obs_encoding_size)
         self.decoder = MultiLayerDecoder(

@@ -18,14 +18,14 @@ from strnet.training.config import TrainConfig
 
 
 def parameter_groups(model: nn.Module, config: TrainConfig) -> list[dict]:
-    """One group at `lr`, or two when `trunk_lr` is set: the EfficientNet trunks' parameters at
+    """One group at `lr`, or two when `trunk_lr` is set: the image trunks' parameters at
     `trunk_lr`, everything else (fusion, heads, noise UNet) at `lr`."""
     params = [p for p in model.parameters() if p.requires_grad]
     if config.trunk_lr is None:
         return [{"params": params, "lr": config.lr}]
-    from strnet.models.efficientnet import EfficientNetTrunk
+    from strnet.models.trunks import trunk_modules
 
-    trunk_ids = {id(p) for m in model.modules() if isinstance(m, EfficientNetTrunk) for p in m.parameters()}
+    trunk_ids = {id(p) for m in trunk_modules(model) for p in m.parameters()}
     trunk = [p for p in params if id(p) in trunk_ids]
     rest = [p for p in params if id(p) not in trunk_ids]
     return [group for group in ({"params": trunk, "lr": config.trunk_lr}, {"params": rest, "lr": config.lr}) if group["params"]]

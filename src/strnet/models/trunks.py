@@ -1,0 +1,69 @@
+"""Image trunks: the per-image CNNs of every architecture, looked up by the `obs_encoder` key.
+
+A trunk maps images (N, C, H, W) to pooled features (N, num_features). The reference trunk, and the
+default everywhere, is EfficientNet-B0 (`efficientnet-b0`; any `efficientnet-bN` of
+efficientnet-pytorch works). `convnet-small` is a light alternative for CPU training: four strided
+3x3 convolution stages (32, 64, 128, 256 channels, each conv + GroupNorm + SiLU twice) and global
+average pooling, 256 features. It has no official checkpoint layout; a policy built with it saves
+and loads through strnet's own checkpoints only. The same key and trunk apply to STRNet, NoMaD and
+ViNT alike, so a comparison made with it stays a like-for-like comparison.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from strnet.models.efficientnet import EfficientNetTrunk
+from strnet.registry import Registry
+
+TRUNKS: Registry = Registry("image trunk (obs_encoder)")
+
+
+class SmallConvTrunk(nn.Module):
+    """Strided conv stages + global average pooling: (N, C, H, W) -> (N, 256)."""
+
+    stage_channels = (32, 64, 128, 256)
+
+    def __init__(self, in_channels: int, group_norm: bool = True, dropout: bool = False) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        previous = in_channels
+        for channels in self.stage_channels:
+            for stride, inputs in ((2, previous), (1, channels)):
+                layers += [
+                    nn.Conv2d(inputs, channels, 3, stride=stride, padding=1, bias=False),
+                    nn.GroupNorm(max(1, channels // 16), channels) if group_norm else nn.BatchNorm2d(channels),
+                    nn.SiLU(),
+                ]
+            previous = channels
+        self.features = nn.Sequential(*layers)
+        self.num_features = previous
+        self.dropout = nn.Dropout(0.2) if dropout else nn.Identity()
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.dropout(self.features(images).mean(dim=(2, 3)))
+
+
+@TRUNKS.register("convnet-small")
+def _small_convnet(in_channels: int, group_norm: bool, dropout: bool) -> nn.Module:
+    return SmallConvTrunk(in_channels, group_norm, dropout)
+
+
+def is_known_trunk(name: str) -> bool:
+    return name.startswith("efficientnet-b") or name in TRUNKS
+
+
+def build_trunk(name: str, in_channels: int, group_norm: bool, dropout: bool) -> nn.Module:
+    """The trunk called `name` for `in_channels`-channel images; it has a `num_features` attribute.
+
+    `group_norm` swaps BatchNorm for GroupNorm (STRNet, NoMaD) or keeps BatchNorm (ViNT); `dropout`
+    applies dropout to the pooled features (NoMaD, ViNT)."""
+    if name.startswith("efficientnet-b"):
+        return EfficientNetTrunk.create(in_channels, group_norm=group_norm, dropout=dropout, model_name=name)
+    return TRUNKS.build(name, in_channels, group_norm, dropout)
+
+
+def trunk_modules(model: nn.Module) -> list[nn.Module]:
+    """The image trunks inside `model` (for per-trunk learning rates)."""
+    return [m for m in model.modules() if isinstance(m, (EfficientNetTrunk, SmallConvTrunk))]
