@@ -15,7 +15,9 @@ VARIANTS = [(arch, {}) for arch in list_policies()] + [
     ("strnet", {"temporal_fusion": False}),
     ("strnet", {"spatial_aggregation": False, "temporal_fusion": False}),
     ("nomad", {"context_size": 0}),
-] + [(arch, {"obs_encoder": "convnet-small"}) for arch in list_policies()]
+] + [(arch, {"obs_encoder": "convnet-small"}) for arch in list_policies()] + [
+    (arch, {"obs_encoder": "convnet-small", "trunk_norm": norm}) for arch in list_policies() for norm in ("batch", "group")
+] + [("nomad", {"trunk_norm": "batch"})]
 
 
 def _inputs(policy, batch=3, seed=0):
@@ -139,3 +141,17 @@ def test_light_trunk_replaces_both_trunks(arch):
     trunks = trunk_modules(policy)
     assert len(trunks) == 2 and all(isinstance(t, SmallConvTrunk) for t in trunks)
     assert sum(p.numel() for t in trunks for p in t.parameters()) < 3_000_000
+
+
+@pytest.mark.parametrize("arch, reference", [("strnet", torch.nn.GroupNorm), ("nomad", torch.nn.GroupNorm), ("vint", torch.nn.BatchNorm2d)])
+def test_trunk_norm_defaults_to_the_reference_and_can_be_swapped(arch, reference):
+    def norms(policy):
+        from strnet.models.trunks import trunk_modules
+
+        return {type(m) for t in trunk_modules(policy) for m in t.modules() if isinstance(m, (torch.nn.GroupNorm, torch.nn.BatchNorm2d))}
+
+    assert norms(strnet.build_policy(arch, **SMALL)) == {reference}
+    other = torch.nn.BatchNorm2d if reference is torch.nn.GroupNorm else torch.nn.GroupNorm
+    assert norms(strnet.build_policy(arch, trunk_norm="batch" if other is torch.nn.BatchNorm2d else "group", **SMALL)) == {other}
+    with pytest.raises(ValueError, match="trunk_norm='layer'"):
+        strnet.build_policy(arch, trunk_norm="layer")

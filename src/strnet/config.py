@@ -35,6 +35,12 @@ class PolicyConfig:
     learn_angle: bool = False
     image_size: tuple[int, int] = (96, 96)  # (width, height), as in the reference YAML
     obs_encoder: str = "efficientnet-b0"
+    # The trunks' normalisation: None is the reference's (GroupNorm for STRNet and NoMaD, BatchNorm
+    # for ViNT). GroupNorm normalises each image pair on its own and so removes how different the
+    # current and goal images are, the cue the distance head needs first: with "group" a trunk + head
+    # trained on 3,000 generated pairs kept a test rank correlation near 0 after 300 steps, with
+    # "batch" it reached 0.42 in 200. A policy with a non-reference value has no official layout.
+    trunk_norm: str | None = None
 
     def __post_init__(self) -> None:
         self.image_size = tuple(int(v) for v in self.image_size)  # type: ignore[assignment]
@@ -44,6 +50,8 @@ class PolicyConfig:
             _fail(self, "len_traj_pred", self.len_traj_pred, "an integer >= 1")
         if len(self.image_size) != 2 or min(self.image_size) < 32:
             _fail(self, "image_size", self.image_size, "[width, height], each at least 32 pixels")
+        if self.trunk_norm not in (None, "group", "batch"):
+            _fail(self, "trunk_norm", self.trunk_norm, "'group', 'batch' or null (the architecture's reference normalisation)")
         from strnet.models.trunks import TRUNKS, is_known_trunk
 
         if not isinstance(self.obs_encoder, str) or not is_known_trunk(self.obs_encoder):

@@ -27,12 +27,13 @@ class NoMaDEncoder(FactorisedEncoder):
         mha_num_attention_layers: int = 4,
         mha_ff_dim_factor: int = 4,
         obs_encoder: str = "efficientnet-b0",
+        trunk_norm: str = "group",
     ) -> None:
         super().__init__()
         self.context_size = context_size
         self.encoding_size = self.token_size = encoding_size
-        self.obs_encoder = build_trunk(obs_encoder, 3, group_norm=True, dropout=True)
-        self.goal_encoder = build_trunk(obs_encoder, 6, group_norm=True, dropout=True)
+        self.obs_encoder = build_trunk(obs_encoder, 3, group_norm=trunk_norm == "group", dropout=True)
+        self.goal_encoder = build_trunk(obs_encoder, 6, group_norm=trunk_norm == "group", dropout=True)
         num_features = self.obs_encoder.num_features
         self.compress_obs_enc = nn.Linear(num_features, encoding_size)
         self.compress_goal_enc = nn.Linear(num_features, encoding_size)

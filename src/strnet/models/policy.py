@@ -141,6 +141,7 @@ class VintPolicy(SamplingMixin, ViNT):
             mha_num_attention_layers=config.mha_num_attention_layers,
             mha_ff_dim_factor=config.mha_ff_dim_factor,
             obs_encoder=config.obs_encoder,
+            trunk_norm=config.trunk_norm or "batch",
         )
         self.config = config
 
@@ -170,6 +171,7 @@ def _build_strnet(config: StrnetConfig) -> NavPolicy:
         spatial_aggregation=config.spatial_aggregation,
         temporal_fusion=config.temporal_fusion,
         obs_encoder=config.obs_encoder,
+        trunk_norm=config.trunk_norm or "group",
     )
     return NavPolicy(config, encoder)
 
@@ -183,6 +185,7 @@ def _build_nomad(config: NomadConfig) -> NavPolicy:
         mha_num_attention_layers=config.mha_num_attention_layers,
         mha_ff_dim_factor=config.mha_ff_dim_factor,
         obs_encoder=config.obs_encoder,
+        trunk_norm=config.trunk_norm or "group",
     )
     return NavPolicy(config, encoder)
 

@@ -212,14 +212,15 @@ class STRNetEncoder(FactorisedEncoder):
         spatial_aggregation: bool = True,
         temporal_fusion: bool = True,
         obs_encoder: str = "efficientnet-b0",
+        trunk_norm: str = "group",
     ) -> None:
         super().__init__()
         self.context_size = context_size
         self.encoding_size = self.token_size = encoding_size
-        self.obs_encoder = build_trunk(obs_encoder, 3, group_norm=True, dropout=False)
+        self.obs_encoder = build_trunk(obs_encoder, 3, group_norm=trunk_norm == "group", dropout=False)
         num_features = self.obs_encoder.num_features
         self.obs_adapter = _adapter(num_features, encoding_size)
-        self.goal_encoder = build_trunk(obs_encoder, 6, group_norm=True, dropout=False)
+        self.goal_encoder = build_trunk(obs_encoder, 6, group_norm=trunk_norm == "group", dropout=False)
         self.goal_adapter = _adapter(num_features, encoding_size)
         blocks = []
         if spatial_aggregation or temporal_fusion:

@@ -51,6 +51,7 @@ class ViNT(FactorisedEncoder):
         mha_num_attention_layers: int = 4,
         mha_ff_dim_factor: int = 4,
         obs_encoder: str = "efficientnet-b0",
+        trunk_norm: str = "batch",
     ) -> None:
         super().__init__()
         self.context_size = context_size
@@ -59,8 +60,8 @@ class ViNT(FactorisedEncoder):
         self.late_fusion = late_fusion
         self.obs_encoding_size = self.token_size = obs_encoding_size
         self.num_action_params = 4 if learn_angle else 2
-        self.obs_encoder = build_trunk(obs_encoder, 3, group_norm=False, dropout=True)
-        self.goal_encoder = build_trunk(obs_encoder, 3 if late_fusion else 6, group_norm=False, dropout=True)
+        self.obs_encoder = build_trunk(obs_encoder, 3, group_norm=trunk_norm == "group", dropout=True)
+        self.goal_encoder = build_trunk(obs_encoder, 3 if late_fusion else 6, group_norm=trunk_norm == "group", dropout=True)
         num_features = self.obs_encoder.num_features
         self.compress_obs_enc = nn.Linear(num_features, obs_encoding_size)
         self.compress_goal_enc = nn.Linear(num_features, obs_encoding_size)
