@@ -1,43 +1,67 @@
-"""Samples per second of a training step per architecture, next to the data loader's rate.
+"""Samples per second of `strnet train`'s training step: the eager baseline and the fast step, side by side.
 
 A training step is what `strnet train` runs per batch: the architecture's objective (encoder, noise
 prediction and distance for STRNet/NoMaD with goal masking; distance and actions for ViNT), backward,
-fused AdamW, EMA update. Models use the reference configs (STRNet/NoMaD: context 3, 96x96; ViNT:
-context 5, 85x64) unless --image-size / --context-size say otherwise, with random weights and
-random input tensors (the cost does not depend on them). The loader is `strnet.data.GNMDataset`
-over a synthetic GNM dataset written to a temporary folder at the same image size and context
-(frames cached in the memmap, as in training), read through a DataLoader with --workers workers.
-"headroom" = loader rate / step rate (> 1: the model, not the data, bounds training).
+fused AdamW, EMA update, on random weights and random input tensors (the cost does not depend on
+them). Models use the reference configs (STRNet/NoMaD: context 3; ViNT: context 5) at each
+--image-sizes entry. Modes (`strnet.training.fast_step`):
 
-    .venv/bin/python benchmarks/train_throughput.py [--archs strnet nomad vint] [--batch-size 8]
-        [--steps 5] [--workers 0 2] [--device cpu|cuda] [--precision fp32|bf16] [--keep-denormals]
+    eager        the step before the fast path: library kernels, contiguous weights, torch's threads
+    fast         what `strnet train` runs by default now (fast_kernels/channels_last/compile/cpu_threads: auto)
+    fast-2t      fast with torch's default threads (what cpu_threads: auto changes)
+    fast-nchw    fast without channels-last weights
+    eager-1t     eager with one thread
+    fast-bf16    fast under bf16 autocast (CPU: not used by the trainer; measured here)
+    fast-compile fast with each trunk compiled (torch.compile; the first step includes compiling)
+
+The modes take turns: every round runs --steps steps of each mode in turn, the first round is a
+warm-up, and each figure is the median over the other rounds, so a load that comes and goes (a shared
+machine) reaches every mode alike. "x eager" is the ratio to the eager row of the same run. With
+--workers, the data loader's rate (`strnet.data.GNMDataset` over a synthetic GNM dataset at the same
+image size and context) is printed after the steps, with the headroom loader rate / fast step rate.
+OMP_WAIT_POLICY defaults to PASSIVE, as under the `strnet` command.
+
+    .venv/bin/python benchmarks/train_throughput.py [--archs strnet nomad] [--image-sizes 32 96]
+        [--batch-size 16] [--rounds 6] [--steps 2] [--modes eager fast] [--workers 0 2] [--device cpu|cuda]
 """
 
 from __future__ import annotations
 
-import argparse
 import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as the strnet CLI sets it, before torch loads
+
+import argparse
 import platform
 import statistics
 import tempfile
 import time
+from contextlib import nullcontext
 from pathlib import Path
 
 import torch
 
 REFERENCE = {
-    "strnet": {"model_type": "strnetnew", "context_size": 3, "len_traj_pred": 8, "image_size": [96, 96], "learn_angle": False},
-    "nomad": {"model_type": "nomad", "context_size": 3, "len_traj_pred": 8, "image_size": [96, 96], "learn_angle": False},
-    "vint": {"model_type": "vint", "context_size": 5, "len_traj_pred": 5, "image_size": [85, 64], "learn_angle": True},
+    "strnet": {"model_type": "strnetnew", "context_size": 3, "len_traj_pred": 8, "learn_angle": False},
+    "nomad": {"model_type": "nomad", "context_size": 3, "len_traj_pred": 8, "learn_angle": False},
+    "vint": {"model_type": "vint", "context_size": 5, "len_traj_pred": 5, "learn_angle": True},
+}
+EAGER = {"fast_kernels": False, "channels_last": False, "compile": False, "cpu_threads": None}
+MODES = {  # TrainConfig keys per mode; cpu_threads None = torch's default
+    "eager": EAGER,
+    "fast": {},
+    "fast-2t": {"cpu_threads": None},
+    "fast-nchw": {"channels_last": False},
+    "eager-1t": {**EAGER, "cpu_threads": 1},
+    "fast-bf16": {"bf16": True},
+    "fast-compile": {"compile": True},
 }
 
 
-def run_config(arch: str, data: dict, args: argparse.Namespace):
+def run_config(arch: str, size: int, data: dict, args: argparse.Namespace):
     from strnet.training.config import RunConfig
 
-    keys = dict(REFERENCE[arch])
-    if args.image_size:
-        keys["image_size"] = list(args.image_size)
+    keys = dict(REFERENCE[arch], image_size=[size, size])
     if args.context_size is not None:
         keys["context_size"] = args.context_size
     return RunConfig.from_mapping({
@@ -46,49 +70,67 @@ def run_config(arch: str, data: dict, args: argparse.Namespace):
     })
 
 
-def step_rate(config, args: argparse.Namespace) -> tuple[float, float]:
-    """(samples/s median, seconds per step median) of the training step."""
-    from strnet.models.policy import build_policy_from_config
-    from strnet.training.ema import EMA
-    from strnet.training.objectives import TrainingStep, build_objective
-    from strnet.training.optim import build_optimizer
+class Stepper:
+    """One mode's policy, optimiser and EMA; `step()` runs and times one training step."""
 
-    device = torch.device(args.device)
-    policy = build_policy_from_config(config.policy).to(device)
-    objective = build_objective(config)
-    module = TrainingStep(policy, objective).train()
-    optimizer = build_optimizer(policy, config.train)
-    ema = EMA(policy)
-    cfg, b = config.policy, args.batch_size
-    width, height = cfg.image_size
-    batch = {
-        "obs_image": torch.randn(b, 3 * (cfg.context_size + 1), height, width, device=device),
-        "goal_image": torch.randn(b, 3, height, width, device=device),
-        "actions": torch.cumsum(torch.rand(b, cfg.len_traj_pred, 4 if cfg.learn_angle else 2, device=device), dim=1),
-        "distance": torch.randint(0, 20, (b,), device=device),
-        "action_mask": torch.ones(b, device=device),
-    }
-    generator = torch.Generator().manual_seed(0)
-    dtype = {"bf16": torch.bfloat16, "fp16": torch.float16}.get(args.precision)
-    times = []
-    for i in range(args.steps + 1):
-        if device.type == "cuda":
+    def __init__(self, config, mode: str, device: torch.device, threads: int) -> None:
+        from strnet.models.policy import build_policy_from_config
+        from strnet.training.ema import EMA
+        from strnet.training.fast_step import FastStep, apply_fast_step, resolve
+        from strnet.training.objectives import TrainingStep, build_objective
+        from strnet.training.optim import build_optimizer
+
+        keys = dict(MODES[mode])
+        self.bf16 = keys.pop("bf16", False)
+        settings = resolve(config.train, device)
+        settings = FastStep(**{**settings.__dict__, **keys})
+        self.threads = settings.cpu_threads or threads
+        self.settings = settings
+        torch.manual_seed(0)
+        self.policy = build_policy_from_config(config.policy).to(device)
+        apply_fast_step(self.policy, settings)
+        torch.set_num_threads(threads)  # restored; set per step below
+        self.objective = build_objective(config)
+        self.module = TrainingStep(self.policy, self.objective).train()
+        self.optimizer = build_optimizer(self.policy, config.train)
+        self.ema = EMA(self.policy)
+        self.device = device
+        cfg, b = config.policy, config.train.batch_size
+        width, height = cfg.image_size
+        g = torch.Generator().manual_seed(1)
+        self.batch = {
+            "obs_image": torch.randn(b, 3 * (cfg.context_size + 1), height, width, generator=g),
+            "goal_image": torch.randn(b, 3, height, width, generator=g),
+            "actions": torch.cumsum(torch.rand(b, cfg.len_traj_pred, 4 if cfg.learn_angle else 2, generator=g), dim=1),
+            "distance": torch.randint(0, 20, (b,), generator=g),
+            "action_mask": torch.ones(b),
+        }
+        self.batch = {k: v.to(device) for k, v in self.batch.items()}
+        self.generator = torch.Generator().manual_seed(0)
+        self.batch_size = b
+        self.times: list[float] = []
+
+    def step(self, record: bool) -> None:
+        torch.set_num_threads(self.threads)
+        if self.device.type == "cuda":
             torch.cuda.synchronize()
         start = time.perf_counter()
-        draws = {k: v.to(device) for k, v in objective.draw(generator, b).items()}
-        means = {k: v.mean() for k, v in objective.weights(batch, draws).items()}
-        with torch.autocast(device.type, dtype=dtype, enabled=dtype is not None and device.type == "cuda"):
-            loss = module(batch, draws, means)["loss"]
-        optimizer.zero_grad(set_to_none=True)
+        draws = {k: v.to(self.device) for k, v in self.objective.draw(self.generator, self.batch_size).items()}
+        means = {k: v.mean() for k, v in self.objective.weights(self.batch, draws).items()}
+        autocast = torch.autocast(self.device.type, dtype=torch.bfloat16) if self.bf16 else nullcontext()
+        with autocast:
+            loss = self.module(self.batch, draws, means)["loss"]
+        self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        optimizer.step()
-        ema.update(policy)
-        if device.type == "cuda":
+        self.optimizer.step()
+        self.ema.update(self.policy)
+        if self.device.type == "cuda":
             torch.cuda.synchronize()
-        if i > 0:  # the first step builds kernels and allocates
-            times.append(time.perf_counter() - start)
-    seconds = statistics.median(times)
-    return b / seconds, seconds
+        elapsed = time.perf_counter() - start
+        if record:
+            self.times.append(elapsed)
+        else:
+            self.warmup_s = getattr(self, "warmup_s", 0.0) + elapsed
 
 
 def loader_rate(config, workers: int, batches: int, batch_size: int) -> float:
@@ -109,54 +151,86 @@ def loader_rate(config, workers: int, batches: int, batch_size: int) -> float:
     return count / (time.perf_counter() - start)
 
 
+def load_line() -> str:
+    try:
+        return "load average " + " ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:
+        return "load average unknown"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--archs", nargs="+", default=["strnet", "nomad", "vint"], choices=sorted(REFERENCE))
-    parser.add_argument("--batch-size", type=int, default=8)
-    parser.add_argument("--steps", type=int, default=5)
-    parser.add_argument("--workers", type=int, nargs="+", default=[0, 2])
+    parser.add_argument("--archs", nargs="+", default=["strnet", "nomad"], choices=sorted(REFERENCE))
+    parser.add_argument("--image-sizes", type=int, nargs="+", default=[32, 96], help="square image sizes (ViNT too)")
+    parser.add_argument("--batch-size", type=int, default=16)
+    parser.add_argument("--rounds", type=int, default=6, help="measured rounds after one warm-up round")
+    parser.add_argument("--steps", type=int, default=2, help="steps per mode per round")
+    parser.add_argument("--modes", nargs="+", default=["eager", "fast"], choices=list(MODES))
+    parser.add_argument("--workers", type=int, nargs="*", default=[], help="also measure the data loader with these worker counts")
     parser.add_argument("--loader-batches", type=int, default=20)
-    parser.add_argument("--image-size", type=int, nargs=2, default=None, metavar=("W", "H"))
     parser.add_argument("--context-size", type=int, default=None)
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    parser.add_argument("--precision", default="fp32", choices=("fp32", "bf16", "fp16"), help="autocast dtype (CUDA only)")
-    parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's choice)")
-    parser.add_argument("--keep-denormals", action="store_true",
-                        help="do not flush denormals to zero (the trainer flushes them on CPU); the slow baseline")
+    parser.add_argument("--keep-denormals", action="store_true", help="do not flush denormals to zero (the trainer flushes them on CPU)")
     args = parser.parse_args()
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    if args.device == "cpu" and not args.keep_denormals:
+    if "eager" not in args.modes:
+        args.modes = ["eager"] + args.modes  # the baseline of every ratio
+    device = torch.device(args.device)
+    if device.type == "cpu" and not args.keep_denormals:
         torch.set_flush_denormal(True)
+    threads = torch.get_num_threads()
 
     from strnet.data.splits import write_split
     from strnet.data.synthetic import write_synthetic_dataset
 
-    machine = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} threads"
-    if args.device == "cuda":
+    machine = (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
+               f"{threads} threads by default, OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}")
+    if device.type == "cuda":
         machine += f", {torch.cuda.get_device_name()}"
-    flush = args.device == "cpu" and not args.keep_denormals
-    print(f"machine: {machine}; device {args.device}, precision {args.precision}, batch {args.batch_size}, denormals flushed: {flush}")
-    rows = []
+    print(f"machine: {machine}; device {device}, batch {args.batch_size}, {args.rounds} rounds x {args.steps} steps per mode")
+    rows, loaders = [], []
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        write_synthetic_dataset(root / "syn", num_trajectories=8, length=60, size=(160, 120))
-        folders = write_split(root / "syn", root / "splits", 0.75, 0, "recon")
-        data = {"data_folder": str(root / "syn"), "train": str(folders["train"]), "test": str(folders["test"])}
+        data = {}
+        if args.workers:
+            write_synthetic_dataset(root / "syn", num_trajectories=8, length=60, size=(160, 120))
+            folders = write_split(root / "syn", root / "splits", 0.75, 0, "recon")
+            data = {"data_folder": str(root / "syn"), "train": str(folders["train"]), "test": str(folders["test"])}
+        else:
+            data = {"data_folder": str(root), "train": str(root)}
         for arch in args.archs:
-            config = run_config(arch, data, args)
-            rate, seconds = step_rate(config, args)
-            loaders = {w: loader_rate(config, w, args.loader_batches, args.batch_size) for w in args.workers}
-            rows.append((arch, config.policy, rate, seconds, loaders))
-            print(f"{arch}: step {rate:.1f} samples/s ({seconds * 1000:.0f} ms/step); loader " +
-                  ", ".join(f"{w} workers {r:.0f} samples/s" for w, r in loaders.items()), flush=True)
+            for size in args.image_sizes:
+                config = run_config(arch, size, data, args)
+                steppers = {mode: Stepper(config, mode, device, threads) for mode in args.modes}
+                print(f"{arch} {size}x{size}: start, {load_line()}", flush=True)
+                for round_ in range(args.rounds + 1):
+                    for stepper in steppers.values():
+                        for _ in range(args.steps):
+                            stepper.step(record=round_ > 0)
+                torch.set_num_threads(threads)
+                base = statistics.median(steppers["eager"].times)
+                for mode, stepper in steppers.items():
+                    seconds = statistics.median(stepper.times)
+                    settings = stepper.settings.describe() + (" bf16-autocast" if stepper.bf16 else "")
+                    rows.append((arch, size, mode, settings, args.batch_size / seconds, seconds, base / seconds))
+                    print(f"  {mode}: {args.batch_size / seconds:.1f} samples/s, {seconds * 1000:.0f} ms/step, x{base / seconds:.2f} "
+                          f"(first round {stepper.warmup_s:.1f} s)", flush=True)
+                print(f"{arch} {size}x{size}: end, {load_line()}", flush=True)
+                fast = min(s for a, z, m, _, _, s, _ in rows if a == arch and z == size)
+                for w in args.workers:
+                    rate = loader_rate(config, w, args.loader_batches, args.batch_size)
+                    loaders.append((arch, size, w, rate, rate * fast / args.batch_size))
+                del steppers
     print()
-    print("| arch | context | image | train step samples/s | ms/step | " + " | ".join(f"loader ({w} workers) samples/s" for w in args.workers) + " | headroom |")
-    print("|---|---|---|---|---|" + "---|" * len(args.workers) + "---|")
-    for arch, cfg, rate, seconds, loaders in rows:
-        headroom = max(loaders.values()) / rate
-        print(f"| {arch} | {cfg.context_size} | {cfg.image_size[0]}x{cfg.image_size[1]} | {rate:.1f} | {seconds * 1000:.0f} | "
-              + " | ".join(f"{loaders[w]:.0f}" for w in args.workers) + f" | {headroom:.0f}x |")
+    print("| arch | image | mode | settings | samples/s | ms/step | x eager |")
+    print("|---|---|---|---|---|---|---|")
+    for arch, size, mode, settings, rate, seconds, ratio in rows:
+        print(f"| {arch} | {size}x{size} | {mode} | {settings} | {rate:.1f} | {seconds * 1000:.0f} | {ratio:.2f} |")
+    if loaders:
+        print()
+        print("| arch | image | loader workers | loader samples/s | headroom over the fastest step |")
+        print("|---|---|---|---|---|")
+        for arch, size, w, rate, headroom in loaders:
+            print(f"| {arch} | {size}x{size} | {w} | {rate:.0f} | {headroom:.1f}x |")
 
 
 if __name__ == "__main__":

@@ -140,6 +140,13 @@ class TrainConfig:
     precision: str = "auto"
     dropout: bool = True
     sync_batchnorm: bool = False
+    # The fast training step (strnet.training.fast_step): same mathematics, cheaper kernels. "auto"
+    # picks per device (CPU: fast kernels, channels-last, 1 thread on <= 2 cores; CUDA: compile,
+    # channels-last); false gives the plain eager step.
+    fast_kernels: bool | str = "auto"
+    channels_last: bool | str = "auto"
+    compile: bool | str = "auto"
+    cpu_threads: int | str = "auto"
 
     def __post_init__(self) -> None:
         self.batch_size = _integer("batch_size", self.batch_size, 1)
@@ -188,6 +195,11 @@ class TrainConfig:
         self.ema_max_decay = _number("ema_max_decay", self.ema_max_decay, minimum=0.0, maximum=1.0)
         if self.precision not in PRECISIONS:
             _fail("precision", self.precision, f"one of {PRECISIONS}")
+        for key in ("fast_kernels", "channels_last", "compile"):
+            if getattr(self, key) != "auto" and not isinstance(getattr(self, key), bool):
+                _fail(key, getattr(self, key), '"auto", true or false')
+        if self.cpu_threads != "auto" and (isinstance(self.cpu_threads, bool) or not isinstance(self.cpu_threads, int) or self.cpu_threads < 1):
+            _fail("cpu_threads", self.cpu_threads, '"auto" or an integer >= 1')
         for key in ("project_name", "run_name"):
             if not isinstance(getattr(self, key), str) or not getattr(self, key):
                 _fail(key, getattr(self, key), "a non-empty string")

@@ -19,7 +19,6 @@ flushed to zero.
 
 from __future__ import annotations
 
-import copy
 import math
 import sys
 import time
@@ -38,6 +37,7 @@ from strnet.training import checkpoint as ckpt
 from strnet.training import distributed
 from strnet.training.config import RunConfig
 from strnet.training.ema import EMA
+from strnet.training.fast_step import apply_fast_step, eval_copy, resolve
 from strnet.training.loggers import RunLogger
 from strnet.training.objectives import TrainingStep, build_objective
 from strnet.training.optim import build_optimizer, build_scheduler
@@ -140,9 +140,11 @@ def train(
     schedule) as planned, e.g. to fit a time-limited job; continue it with `resume=True`.
     """
     ctx = distributed.setup(device)
+    threads = torch.get_num_threads()  # the fast step may change them (cpu_threads)
     try:
         return _train(config, run_dir, resume, ctx, stop_after)
     finally:
+        torch.set_num_threads(threads)
         distributed.teardown(ctx)
 
 
@@ -204,6 +206,9 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
     policy.to(device)
     if tc.sync_batchnorm and ctx.enabled and device.type == "cuda":
         policy = nn.SyncBatchNorm.convert_sync_batchnorm(policy)
+    fast = resolve(tc, device)
+    apply_fast_step(policy, fast)
+    say(f"training step: {fast.describe()}")
     objective = build_objective(config)
     step_module = TrainingStep(policy, objective)
     if ctx.enabled:
@@ -212,7 +217,7 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
     else:
         model = step_module
     ema = EMA(policy, tc.ema_power, tc.ema_max_decay) if tc.ema else None
-    eval_policy = copy.deepcopy(policy).eval() if ctx.is_main else None
+    eval_policy = eval_copy(policy) if ctx.is_main else None
     optimizer = build_optimizer(policy, tc)
     scheduler = build_scheduler(optimizer, tc, steps_per_epoch, total_steps)
     scaler = torch.amp.GradScaler("cuda", enabled=dtype == torch.float16)
