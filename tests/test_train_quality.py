@@ -47,7 +47,9 @@ def dataset(tmp_path_factory):
 @pytest.mark.slow
 @pytest.mark.parametrize("arch", sorted(METRICS))
 def test_validation_losses_fall(arch, dataset, tmp_path):
-    overrides = dict(max_steps=STEPS, eval_at_start=True, eval_freq=10_000, print_log_freq=50)
+    # distance_bias_init none: the head starts at ~0 as in the reference, so the distance ratio measures
+    # learning the label distribution (tests/test_train_distance.py covers the default start).
+    overrides = dict(max_steps=STEPS, eval_at_start=True, eval_freq=10_000, print_log_freq=50, distance_bias_init="none")
     if arch != "vint":
         overrides["alpha"] = 1e-2
     run = train(RunConfig.from_mapping(tiny_config(arch, dataset, **overrides)), run_dir=tmp_path / arch)
