@@ -21,7 +21,8 @@ shows the loss and gradients equal the eager step's to float tolerance. `precisi
 the trainer's: bf16 on CUDA; on the CPU bf16 autocast gave no speed (AMX or not) and is not used.
 
 `auto` resolves per device: fast kernels, channels-last and the thread policy on CPU; compile,
-channels-last and plain kernels on CUDA (cuDNN has no slow depthwise path to route around).
+channels-last and the library's kernels on CUDA (the fast kernels route around oneDNN's costs; on a
+GPU neither they nor this CUDA default have been measured yet).
 """
 
 from __future__ import annotations
