@@ -80,7 +80,7 @@ def test_distance_head_fits_labels_far_below_the_mean_label_mse(arch, generated)
 
 def test_auto_bias_is_the_middle_of_the_label_range(generated):
     raw = training_config("strnet", generated, QuickstartBudget())
-    assert initial_distance_bias(RunConfig.from_mapping(raw)) == pytest.approx(10.0)
+    assert initial_distance_bias(RunConfig.from_mapping(raw)) == pytest.approx(10.5)  # labels 1..20
     raw["distance_bias_init"] = "none"
     assert initial_distance_bias(RunConfig.from_mapping(raw)) is None
     raw["distance_bias_init"] = 4

@@ -7,7 +7,7 @@
 
 Every stage runs the real command line in its own process (MiniWorld allows one renderer per
 process). The budget is tiny on purpose and printed with the results: these figures say the
-pipeline works end to end, not how the paper's models compare (DESIGN.md section 7 lists those).
+pipeline works end to end, not how the paper's models compare (docs/design.md, "Closed-loop benchmark", lists those).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Training: one trainer for every registered policy, checkpoints, EMA, DDP and logging (DESIGN.md section 4).
+"""Training: one trainer for every registered policy, checkpoints, EMA, DDP and logging (docs/design.md, "Training recipe").
 
     from strnet.training import load_run_config, train
     run_dir = train(load_run_config("nomad.yaml", ["batch_size=64"]))

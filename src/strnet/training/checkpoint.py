@@ -1,4 +1,4 @@
-"""Run directories and checkpoints (STYLE.md rule 10).
+"""Run directories and checkpoints.
 
     RUN_DIR/
       config.yaml                       the run's configuration (reference-style keys, overrides applied)

@@ -1,4 +1,4 @@
-"""The configuration of a training run (DESIGN.md section 4, "Training recipe"; STYLE.md rule 2).
+"""The configuration of a training run (docs/design.md, "Training recipe").
 
 A run is described by one flat mapping in the layout of the reference training YAMLs
 (`strnetnew.yaml`, `nomad.yaml`, `vint.yaml`), which load unchanged. `RunConfig.from_mapping` routes

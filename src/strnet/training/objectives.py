@@ -1,6 +1,6 @@
-"""Training objectives, one per policy family, looked up by architecture name (STYLE.md rule 3).
+"""Training objectives, one per policy family, looked up by architecture name.
 
-Diffusion policies (STRNet, NoMaD; DESIGN.md section 4, "Training recipe"):
+Diffusion policies (STRNet, NoMaD; docs/design.md, "Training recipe"):
     goal_mask ~ Bernoulli(goal_mask_prob) per sample; cond = encode(obs, goal, goal_mask)
     x0 = normalise(deltas(actions)); x_t = add_noise(x0, eps, t) with t ~ U{0..T-1}, eps ~ N(0, I)
     diffusion = mean_i(||eps_hat_i - eps_i||^2 / (L*2) * action_mask_i) / (mean(action_mask) + 1e-2)

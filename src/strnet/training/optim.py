@@ -1,4 +1,4 @@
-"""Optimiser and learning-rate schedule (DESIGN.md section 4, "Training recipe").
+"""Optimiser and learning-rate schedule (docs/design.md, "Training recipe").
 
 The schedule is stepped once per optimiser step (not per epoch as in the reference, whose warm-up
 wrapper also stepped twice per epoch): a linear warm-up over `warmup_epochs * steps_per_epoch`

@@ -1,4 +1,4 @@
-"""Seeding and random-number-generator state (STYLE.md rule 9).
+"""Seeding and random-number-generator state.
 
 `seed_everything(seed, rank)` seeds Python, NumPy and torch (CPU and CUDA) with a per-rank seed, so
 dropout masks differ between processes while a run stays reproducible. The states are captured into

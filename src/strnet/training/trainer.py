@@ -1,4 +1,4 @@
-"""The trainer: one loop for every registered policy, from a laptop CPU to many GPUs (STYLE.md rule 11).
+"""The trainer: one loop for every registered policy, from a laptop CPU to many GPUs.
 
 Read `train` top to bottom: process group and seeds, data, policy, EMA, optimiser and schedule,
 resume, then the loop (draw -> forward -> backward -> step -> EMA -> log / visualise / checkpoint /
@@ -105,7 +105,7 @@ class TrainingProgress:
 def initial_distance_bias(config: RunConfig) -> float | None:
     """The distance head's starting output for a fresh run, or None to keep the default init.
 
-    The labels lie in [min_dist_cat, max_dist_cat] (mean ~10 for 0..20) while a freshly built head
+    The labels lie in [1, max_dist_cat] (mean ~11 for 0..20, negatives at the top) while a freshly built head
     outputs ~0. Left there, the quickest way for the optimiser to raise the output is to inflate a
     constant part of the condition vector, which washes out its dependence on the images: the
     condition's per-sample spread fell from 0.42 to 0.01 within 100 steps and the head ended at the
@@ -115,9 +115,14 @@ def initial_distance_bias(config: RunConfig) -> float | None:
     value = config.train.distance_bias_init
     if value == "none":
         return None
-    if value == "auto":
-        return (config.sampling.min_dist_cat + config.sampling.max_dist_cat) / 2
-    return float(value)
+    if value != "auto":
+        return float(value)
+    from strnet.data.labels import largest_distance_category, smallest_positive_category
+
+    low = smallest_positive_category(config.sampling.min_dist_cat)
+    high = min(largest_distance_category(config.sampling.min_dist_cat, config.sampling.max_dist_cat, d.waypoint_spacing)
+               for d in config.datasets) if config.datasets else config.sampling.max_dist_cat
+    return (low + high) / 2
 
 
 def _eval_subset(dataset, fraction: float, seed: int):
