@@ -1,8 +1,10 @@
 """`strnet quickstart`: the whole pipeline on a laptop CPU in under 20 minutes.
 
 1. generate a small MiniWorld dataset with the privileged expert (`strnet sim generate`);
-2. train a small STRNet and a small NoMaD on it for a few minutes each (`strnet train`);
-3. run the basic closed-loop tasks, indoor and outdoor, for both policies and the reference agents
+2. train STRNet and NoMaD on it for a few minutes each with the shipped CPU recipe
+   (`cpu_strnet.yaml`, `cpu_nomad.yaml`: light trunk, `strnet train`);
+3. measure their topological-map localisation on the test split (`strnet eval`);
+4. run the basic closed-loop tasks, indoor and outdoor, for both policies and the reference agents
    (`strnet bench`), and print and save the comparison table and trajectory plots.
 
 Every stage runs the real command line in its own process (MiniWorld allows one renderer per
@@ -27,11 +29,9 @@ DATASET = "quickstart_sim"
 
 @dataclass(frozen=True)
 class QuickstartBudget:
-    scenes: int = 16
-    # 32x32 rather than 64x64: ~1.5x the optimiser steps in the same minutes (~225 vs ~150 STRNet steps),
-    # which lowered the validation action MSE more than the finer images helped.
+    scenes: int = 64
     image_size: tuple[int, int] = (32, 32)
-    train_minutes: float = 4.0
+    train_minutes: float = 4.5
     batch_size: int = 16
     episodes: int = 5
     num_samples: int = 4
@@ -43,51 +43,31 @@ class QuickstartBudget:
 
 
 def training_config(arch: str, data_dir: Path, budget: QuickstartBudget) -> dict:
-    """A small training run in the reference YAML layout, on the generated dataset."""
+    """The shipped CPU recipe (`cpu_<arch>.yaml`) on the generated dataset, cut to the budget."""
+    from strnet.training.config import PRESETS_DIR
+
+    config = yaml.safe_load((PRESETS_DIR / f"cpu_{arch}.yaml").read_text())
     data_config = yaml.safe_load((data_dir / "data_config.yaml").read_text())
-    spacing = float(data_config[DATASET]["metric_waypoint_spacing"])
-    return {
-        "project_name": "strnet-quickstart",
-        "run_name": f"quickstart-{arch}",
-        "model_type": arch,
-        "use_wandb": False,
-        "seed": budget.seed,
-        "batch_size": budget.batch_size,
-        "epochs": 1000,  # the time budget ends the run
-        "max_minutes": budget.train_minutes,
-        # A few hundred steps, not the reference's days: a higher lr than its 1e-4, and a warm-up of a
-        # tenth of an epoch (~15 steps). A one-epoch warm-up lasted the whole 4-minute run.
-        "lr": 1e-3,
-        "optimizer": "adamw",
-        "scheduler": "cosine",
-        "warmup": True,
-        "warmup_epochs": 0.1,
-        # The reference EMA (power 0.75) averages over the last ~50 of ~200 steps and lagged the live
-        # weights in these short runs; power 0.5 averages over ~15.
-        "ema_power": 0.5,
-        "num_workers": 0,  # a worker process would compete with the two training threads on a laptop CPU
-        "context_size": 3,
-        "len_traj_pred": 8,
-        "image_size": list(budget.image_size),
-        "goal_mask_prob": 0.5,
-        "alpha": 1e-4,  # 0.1 and 0.5 were tried: no better distance MSE, worse action MSE
-        "distance": {"min_dist_cat": 0, "max_dist_cat": 20},
-        "action": {"min_dist_cat": 3, "max_dist_cat": 20},
-        "print_log_freq": 10,
-        "image_log_freq": 0,
-        "eval_freq": 1000,  # validate once, at the end of the time budget (an epoch-end pass costs training time)
-        "datasets": {
-            DATASET: {
-                "data_folder": str(data_dir / DATASET),
-                "train": str(data_dir / "splits" / DATASET / "train"),
-                "test": str(data_dir / "splits" / DATASET / "test"),
-                "end_slack": 0,
-                "goals_per_obs": 1,
-                "negative_mining": True,
-                "metric_waypoint_spacing": spacing,
-            }
-        },
-    }
+    dataset = dict(next(iter(config["datasets"].values())))
+    dataset.update(
+        data_folder=str(data_dir / DATASET), train=str(data_dir / "splits" / DATASET / "train"),
+        test=str(data_dir / "splits" / DATASET / "test"),
+        metric_waypoint_spacing=float(data_config[DATASET]["metric_waypoint_spacing"]),
+    )
+    config.update(
+        project_name="strnet-quickstart", run_name=f"quickstart-{arch}", seed=budget.seed, batch_size=budget.batch_size,
+        max_minutes=budget.train_minutes, image_size=list(budget.image_size), datasets={DATASET: dataset},
+    )
+    return config
+
+
+def localisation_top1(run_dir: Path, log: Path) -> float:
+    """Topological-map localisation top-1 of a run's EMA weights on the test split (`strnet eval`)."""
+    out = run_dir / "eval-localisation.json"
+    _run(f"localisation {run_dir.name}", ["eval", str(run_dir), "--localisation-trajectories", "8", "--max-batches", "4",
+                                          "--out", str(out)], log)
+    results = json.loads(out.read_text())["results"]
+    return float(next(iter(results.values()))["loc_top1"])
 
 
 def _run(step: str, args: list[str], log: Path) -> float:
@@ -128,6 +108,11 @@ def run_quickstart(out: Path, budget: QuickstartBudget) -> Path:
         run_dir = out / "runs" / arch
         timings[f"train {arch}"] = _run(f"train {arch}", ["train", "-c", str(config_path), "--run-dir", str(run_dir), "--device", "cpu"], log)
         runs[arch] = run_dir
+    top1 = {}
+    for arch, run_dir in runs.items():
+        start = time.perf_counter()
+        top1[arch] = localisation_top1(run_dir, log)
+        timings[f"localisation {arch}"] = time.perf_counter() - start
     agents = {"expert": "expert", "random": "random", **{arch: str(path) for arch, path in runs.items()}}
     tables = {}
     for label, spec in agents.items():
@@ -143,17 +128,20 @@ def run_quickstart(out: Path, budget: QuickstartBudget) -> Path:
     from strnet.evaluation.report import comparison_markdown
 
     table = comparison_markdown(tables)
+    top1_text = "Localisation top-1 on the test split's topological maps (a node every 1 m; chance ~0.15): " + ", ".join(
+        f"{arch} {value:.2f}" for arch, value in top1.items()) + "."
     total = sum(timings.values())
     budget_text = (
         f"Budget (not the paper's setting): {budget.scenes} generated scenes at {width}x{height}, "
-        f"{budget.train_minutes:g} min of CPU training per policy (batch {budget.batch_size}, seed {budget.seed}), "
+        f"{budget.train_minutes:g} min of CPU training per policy with the cpu_<arch>.yaml recipe (light convnet-small "
+        f"trunks; STRNet with one graph block; batch {budget.batch_size}, seed {budget.seed}), "
         f"{budget.episodes} episodes per task and environment, {budget.num_samples} action samples per step. "
         f"Wall time {total / 60:.1f} min."
     )
-    report = "\n".join(["# strnet quickstart", "", table, "", budget_text, "", "| stage | seconds |", "|---|---|"]
+    report = "\n".join(["# strnet quickstart", "", table, "", top1_text, "", budget_text, "", "| stage | seconds |", "|---|---|"]
                        + [f"| {k} | {v:.0f} |" for k, v in timings.items()])
     (out / "comparison.md").write_text(report + "\n")
-    (out / "comparison.json").write_text(json.dumps({"tables": tables, "timings_s": timings, "budget": asdict(budget)}, indent=2))
+    (out / "comparison.json").write_text(json.dumps({"tables": tables, "localisation_top1": top1, "timings_s": timings, "budget": asdict(budget)}, indent=2))
     print("\n" + report)
     print(f"\nwrote {out / 'comparison.md'}, {out / 'comparison.json'} and plots under {out / 'bench'}")
     return out / "comparison.md"

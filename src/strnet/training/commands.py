@@ -54,7 +54,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "train", help="train a policy (STRNet, NoMaD, ViNT) from a training YAML; torchrun for several GPUs",
         description="Train from a reference-style YAML. Overrides: key=value (nested with dots, e.g. datasets.recon.train=...).",
     )
-    train.add_argument("-c", "--config", help="training YAML (strnetnew.yaml, nomad.yaml, vint.yaml or ours)")
+    train.add_argument("-c", "--config", help="training YAML (strnetnew.yaml, nomad.yaml, vint.yaml or ours), or a shipped preset: cpu_strnet.yaml, cpu_nomad.yaml")
     train.add_argument("overrides", nargs="*", help="key=value overrides, YAML-parsed (lr=3e-4 max_steps=1000 use_wandb=false)")
     train.add_argument("--run-dir", type=Path, default=None, help="run folder (default runs/<run_name>-<time>)")
     train.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run exactly from its latest checkpoint")

@@ -292,6 +292,26 @@ def apply_overrides(raw: Mapping[str, Any], overrides: Sequence[str]) -> dict[st
     return out
 
 
+PRESETS_DIR = Path(__file__).with_name("presets")
+
+
+def preset_names() -> list[str]:
+    """The training configs shipped with the package (`strnet train -c NAME`)."""
+    return sorted(p.name for p in PRESETS_DIR.glob("*.yaml"))
+
+
+def resolve_config_path(path: str | Path) -> Path:
+    """`path` itself when it exists, else the shipped preset of that name (e.g. cpu_strnet.yaml)."""
+    path = Path(path)
+    if path.exists() or path.parent != Path("."):
+        return path
+    for name in (path.name, f"{path.name}.yaml"):
+        if (PRESETS_DIR / name).is_file():
+            return PRESETS_DIR / name
+    raise FileNotFoundError(f"training config {path} not found (shipped presets: {', '.join(preset_names())})")
+
+
 def load_run_config(path: str | Path, overrides: Sequence[str] = ()) -> RunConfig:
-    """Read a training YAML (ours or a reference one), apply overrides, validate."""
+    """Read a training YAML (ours, a reference one or a shipped preset name), apply overrides, validate."""
+    path = resolve_config_path(path)
     return RunConfig.from_mapping(apply_overrides(read_yaml(path), overrides), source=str(path))
