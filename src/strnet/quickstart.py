@@ -61,13 +61,13 @@ def training_config(arch: str, data_dir: Path, budget: QuickstartBudget) -> dict
     return config
 
 
-def localisation_top1(run_dir: Path, log: Path) -> float:
-    """Topological-map localisation top-1 of a run's EMA weights on the test split (`strnet eval`)."""
+def localisation_top1(run_dir: Path, log: Path) -> tuple[float, float]:
+    """(localisation top-1 of a run's EMA weights on the test split (`strnet eval`), seconds taken)."""
     out = run_dir / "eval-localisation.json"
-    _run(f"localisation {run_dir.name}", ["eval", str(run_dir), "--localisation-trajectories", "8", "--max-batches", "4",
-                                          "--out", str(out)], log)
+    seconds = _run(f"localisation {run_dir.name}", ["eval", str(run_dir), "--localisation-trajectories", "8",
+                                                    "--max-batches", "4", "--out", str(out)], log)
     results = json.loads(out.read_text())["results"]
-    return float(next(iter(results.values()))["loc_top1"])
+    return float(next(iter(results.values()))["loc_top1"]), seconds
 
 
 def _run(step: str, args: list[str], log: Path) -> float:
@@ -110,9 +110,7 @@ def run_quickstart(out: Path, budget: QuickstartBudget) -> Path:
         runs[arch] = run_dir
     top1 = {}
     for arch, run_dir in runs.items():
-        start = time.perf_counter()
-        top1[arch] = localisation_top1(run_dir, log)
-        timings[f"localisation {arch}"] = time.perf_counter() - start
+        top1[arch], timings[f"localisation {arch}"] = localisation_top1(run_dir, log)
     agents = {"expert": "expert", "random": "random", **{arch: str(path) for arch, path in runs.items()}}
     tables = {}
     for label, spec in agents.items():

@@ -102,7 +102,7 @@ class PolicyAgent(Agent):
     def act(self, observation: dict[str, Any]) -> tuple[float, float]:
         from strnet.deploy.pd_controller import pd_command
 
-        oracle = self.localisation == "oracle"
+        oracle = self.privileged
         if oracle:
             self.true_node = nearest_node(observation["pose"], self.node_positions, self.true_node, self.navigation.radius)
         decision = self.navigator.step(np.asarray(observation["rgb"]), closest_node=self.true_node if oracle else None)
@@ -116,6 +116,6 @@ class PolicyAgent(Agent):
         return pd_command(decision.waypoint, robot.max_v, robot.max_w, robot.dt)
 
     def episode_extras(self) -> dict[str, Any]:
-        if self.localisation != "oracle":
+        if not self.privileged:
             return {}
         return {"learned_top1": self.learned_hits / self.localised_steps if self.localised_steps else float("nan")}

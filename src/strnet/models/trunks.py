@@ -3,7 +3,7 @@
 A trunk maps images (N, C, H, W) to pooled features (N, num_features). The reference trunk, and the
 default everywhere, is EfficientNet-B0 (`efficientnet-b0`; any `efficientnet-bN` of
 efficientnet-pytorch works). `convnet-small` is a light alternative for CPU training: four strided
-3x3 convolution stages (32, 64, 128, 256 channels, each conv + GroupNorm + SiLU twice) and global
+3x3 convolution stages (32, 64, 128, 256 channels, each conv + normalisation + SiLU twice) and global
 average pooling, 256 features. It has no official checkpoint layout; a policy built with it saves
 and loads through strnet's own checkpoints only. The same key and trunk apply to STRNet, NoMaD and
 ViNT alike, so a comparison made with it stays a like-for-like comparison.

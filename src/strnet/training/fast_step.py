@@ -1,4 +1,4 @@
-"""The fast training step: the eager step's mathematics with cheaper kernels (issue 11, item 1).
+"""The fast training step: the eager step's mathematics with cheaper kernels.
 
 On a small CPU a training step at 32x32 is bound by fixed per-operator costs, not by FLOPs; at 96x96
 by oneDNN's slow 5x5 depthwise weight gradient and memory traffic. `apply_fast_step` sets up, on the
