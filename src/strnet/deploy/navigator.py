@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from strnet.deploy.feature_cache import FrameFeatureCache
-from strnet.deploy.observation import prepare_frame
+from strnet.deploy.observation import CROPS, prepare_frame
 from strnet.deploy.robot_config import RobotConfig
 
 MODES = ("cached", "uncached", "reference")
@@ -62,6 +62,7 @@ class NavigatorConfig:
     num_samples: int = 8
     pad_context: bool = False
     mode: str = "cached"
+    crop: str = "4:3"  # observation.CROPS: "4:3" as in training, "none" as the reference deploys
     robot: RobotConfig = field(default_factory=RobotConfig)
 
     def __post_init__(self) -> None:
@@ -75,6 +76,8 @@ class NavigatorConfig:
             raise ValueError(f"NavigatorConfig: waypoint_index={self.waypoint_index!r} must be an integer >= 0")
         if self.mode not in MODES:
             raise ValueError(f"NavigatorConfig: mode={self.mode!r} is not one of {MODES}")
+        if self.crop not in CROPS:
+            raise ValueError(f"NavigatorConfig: crop={self.crop!r} is not one of {CROPS}")
 
     @classmethod
     def from_robot_yaml(cls, path: str | Path | None, **args: Any) -> "NavigatorConfig":
@@ -155,10 +158,10 @@ class Navigator:
             if not 0 <= start_node <= goal.last_node:
                 raise ValueError(f"start_node={start_node} is outside the topomap's nodes 0..{goal.last_node}")
             self.task, self.topomap = "topomap", goal
-            self.goal_frames = np.stack([prepare_frame(img, size, f"topomap node {i}") for i, img in enumerate(goal.images)])
+            self.goal_frames = np.stack([prepare_frame(img, size, f"topomap node {i}", self.config.crop) for i, img in enumerate(goal.images)])
         else:
             self.task = "image_goal"
-            self.goal_frames = prepare_frame(goal, size, "goal image")[None]
+            self.goal_frames = prepare_frame(goal, size, "goal image", self.config.crop)[None]
         self.closest_node = int(start_node)
 
     def reset(self, goal: Any = None, start_node: int = 0, seed: int | None = None) -> None:
@@ -186,7 +189,7 @@ class Navigator:
                 last = self.topomap.last_node if self.topomap is not None else None
                 raise ValueError(f"closest_node={closest_node} needs a topomap goal with that node (task {self.task!r}, last node {last})")
             self.closest_node = int(closest_node)
-        array = prepare_frame(frame, self.backend.image_size, f"frame {self.steps}")
+        array = prepare_frame(frame, self.backend.image_size, f"frame {self.steps}", config.crop)
         self.cache.push(array, self.backend.encode_observations if config.mode == "cached" else _no_features)
         step = self.steps
         self.steps += 1
