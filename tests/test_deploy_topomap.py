@@ -155,3 +155,55 @@ def test_from_bag_applies_the_preset_yaw_offset(tmp_path):
     np.testing.assert_allclose(np.asarray(yaml.safe_load((tmp_path / "map" / "topomap.yaml").read_text())["poses"])[:, 2], HEADING, atol=1e-6)
     with pytest.raises(ValueError, match="no image topic among \\['/image_raw/compressed', '/camera/rgb/image_raw/compressed'\\]"):
         Topomap.from_bag(bag, preset="scand")
+
+
+def test_simulator_topomap_loads_in_navigate_and_serve(tmp_path):
+    """`strnet sim topomap` writes the one topomap format: it loads as a Topomap, drives a Navigator and
+    is served by `strnet serve`; maps of the older sim layout (nodes as a list of poses) load too."""
+    import json
+
+    import yaml
+
+    from strnet.deploy.backend import TorchBackend
+    from strnet.deploy.navigator import Navigator, NavigatorConfig
+    from strnet.deploy.server import PolicyServer
+    from strnet.sim.topomap import read_topomap, write_topomap
+    from test_deploy_support import tiny_policy
+
+    route = frames(3, seed=7)
+    poses = np.array([[0.0, 0.0, 0.0], [1.0, 0.5, 0.3], [2.0, 1.0, np.float32(0.6)]])
+    meta = {"task": "basic", "env": "outdoor", "episode": 0, "seed": np.int64(1_000_123), "goal": [2.0, 1.0, 0.6]}
+    folder = write_topomap(tmp_path / "basic_outdoor_000", route, poses, meta)
+    topomap = Topomap.load(folder)
+    assert len(topomap) == 3 and topomap.provenance["seed"] == 1_000_123
+    np.testing.assert_allclose(topomap.poses, poses, atol=1e-6)
+    for a, b in zip(route, topomap.images):
+        np.testing.assert_array_equal(a, b)
+    images, read_poses, read_meta = read_topomap(folder)
+    assert len(images) == 3 and read_meta["goal"] == [2.0, 1.0, 0.6]
+    np.testing.assert_allclose(read_poses[-1], read_meta["goal"], atol=1e-6)
+
+    backend = TorchBackend(tiny_policy("nomad"))
+    navigator = Navigator(backend, NavigatorConfig(num_samples=2, pad_context=True))
+    navigator.reset(topomap)
+    decision = navigator.step(frames(1, seed=8)[0])
+    assert decision.task == "topomap" and decision.window == (0, 2)
+    server = PolicyServer(backend, topomaps={folder.name: Topomap.load(folder)})
+    server.handle("POST", "/navigator_reset", {}, b'{"batch_size": 1}')
+    status, reply = server.handle("POST", "/topomap_reset", {}, json.dumps({"env_id": 0, "topomap": folder.name}).encode())
+    assert status == 200 and reply["nodes"] == 3
+
+    legacy = tmp_path / "legacy"
+    legacy.mkdir()
+    for i, image in enumerate(route):
+        from PIL import Image
+
+        Image.fromarray(image).save(legacy / f"{i}.jpg", quality=95)
+    nodes = [{"index": i, "x": float(p[0]), "y": float(p[1]), "yaw": float(p[2])} for i, p in enumerate(poses)]
+    (legacy / "topomap.yaml").write_text(yaml.safe_dump({"task": "basic", "goal": [2.0, 1.0, 0.6], "nodes": nodes}))
+    old = Topomap.load(legacy)
+    assert len(old) == 3 and old.provenance["task"] == "basic"
+    np.testing.assert_allclose(old.poses, poses, atol=1e-6)
+    (legacy / "topomap.yaml").write_text("nodes: [{x: 1}]\n")
+    with pytest.raises(ValueError, match="'nodes' must be a node count"):
+        Topomap.load(legacy)

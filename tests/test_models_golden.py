@@ -18,7 +18,8 @@ from strnet.models import golden
 from strnet.models.policy import list_policies
 
 TOL = dict(atol=1e-4, rtol=1e-4)
-SHIPPED = ["nomad_default", "nomad_trace", "strnet_default", "strnet_trace", "vint_default"]
+SHIPPED = ["navibridger_cvae_default", "navibridger_gaussian_default", "navibridger_handcraft_default",
+           "nomad_default", "nomad_trace", "strnet_default", "strnet_trace", "vint_default"]
 
 
 def test_every_registered_policy_has_a_shipped_fixture():
@@ -156,7 +157,7 @@ def test_sample_from_cond_reproduces_trace_from_seed(golden_case, arch):
 
 
 def test_selftest_passes_and_catches_a_wrong_weight(golden_case):
-    results = golden.selftest()
+    results = golden.selftest(load=golden_case)  # the cached policies: each fixture is loaded once per session
     assert sorted(results) == SHIPPED
     assert all(c.ok for comparisons in results.values() for c in comparisons)
     policy, inputs, fixture = golden_case("nomad_default")

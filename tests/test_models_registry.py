@@ -28,8 +28,8 @@ def _inputs(policy, batch=3, seed=0):
     return obs, goal
 
 
-def test_registry_lists_the_three_architectures():
-    assert list_policies() == ["nomad", "strnet", "vint"]
+def test_registry_lists_the_four_architectures():
+    assert list_policies() == ["navibridger", "nomad", "strnet", "vint"]
     with pytest.raises(KeyError, match="unknown policy 'nomda'"):
         strnet.build_policy("nomda")
 
@@ -57,6 +57,8 @@ def test_shapes_finite_and_every_parameter_gets_a_gradient(arch, overrides):
         distance = policy.predict_distance(cond)
         assert noise.shape == sample.shape and distance.shape == (3, 1)
         loss = noise.square().mean() + distance.square().mean()
+        if hasattr(policy, "predict_states"):  # NaviBridger's states head (trained with the handcraft prior)
+            loss = loss + sum(t.square().mean() for t in policy.predict_states(cond))
     assert torch.isfinite(loss)
     loss.backward()
     no_grad = [n for n, p in policy.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all()]

@@ -16,7 +16,7 @@ from typing import Any, ClassVar
 import yaml
 
 # The reference `model_type` values and our architecture names.
-MODEL_TYPES = {"strnetnew": "strnet", "strnet": "strnet", "nomad": "nomad", "vint": "vint"}
+MODEL_TYPES = {"strnetnew": "strnet", "strnet": "strnet", "nomad": "nomad", "vint": "vint", "navibridge": "navibridger", "navibridger": "navibridger"}
 
 DEFAULT_ACTION_STATS = {"min": [-2.5, -4.0], "max": [5.0, 4.0]}
 
@@ -164,7 +164,98 @@ class VintConfig(PolicyConfig):
             _fail(self, "mha_num_attention_heads", self.mha_num_attention_heads, f"a divisor of obs_encoding_size={self.obs_encoding_size}")
 
 
-CONFIGS: dict[str, type[PolicyConfig]] = {c.arch: c for c in (StrnetConfig, NomadConfig, VintConfig)}
+@dataclass
+class NaviBridgerConfig(NomadConfig):
+    """NaviBridger (CVPR 2025): NoMaD's encoder and UNet driven as a VE diffusion bridge from a prior.
+
+    Keys are those of the reference `navibridge.yaml` (docs/design.md, "NaviBridger"). `diffuse_params`
+    (the reference's nested cVAE keys) is merged into `latent_dim`, `layer`, `net_type` and
+    `prior_checkpoint` (its `ckpt_path`). `sampler` is accepted for the reference YAML ("euler" there)
+    but never read, as in the reference: the sampler is always Heun with churn.
+    """
+
+    arch: ClassVar[str] = "navibridger"
+    action_dim: int = 2
+    class_num: int = 5
+    sigma_data: float = 0.5
+    sigma_min: float = 0.002
+    sigma_max: float = 10.0
+    rho: float = 7.0
+    pred_mode: str = "ve"
+    weight_schedule: str = "karras"
+    beta_d: float = 2.0
+    beta_min: float = 0.1
+    cov_xy: float = 0.0
+    guidance: float = 1.0
+    clip_denoised: bool = True
+    churn_step_ratio: float = 0.33
+    sampler: str = "heun"
+    sampler_name: str = "uniform"
+    prior_policy: str = "gaussian"
+    angle_ranges: list[list[float]] = field(
+        default_factory=lambda: [[0, 67.5], [67.5, 112.5], [112.5, 180], [180, 270], [270, 360]]
+    )
+    min_std_angle: float = 5.0
+    max_std_angle: float = 20.0
+    min_std_length: float = 1.0
+    max_std_length: float = 5.0
+    latent_dim: int = 64
+    layer: int = 3
+    net_type: str = "vae_mlp"
+    prior_checkpoint: str | None = None
+    diffuse_params: dict[str, Any] | None = None
+
+    PRIORS: ClassVar[tuple[str, ...]] = ("gaussian", "handcraft", "cvae")
+    SIGMA_SAMPLERS: ClassVar[tuple[str, ...]] = ("uniform", "real-uniform", "lognormal")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.diffuse_params:
+            extra = dict(self.diffuse_params)
+            for key in ("latent_dim", "layer", "net_type"):
+                if key in extra:
+                    setattr(self, key, extra[key])
+            # The reference reads ckpt_path only when the prior is the cVAE (and then forces pretrain).
+            if self.prior_checkpoint is None and extra.get("ckpt_path") and self.prior_policy == "cvae":
+                self.prior_checkpoint = str(extra["ckpt_path"])
+        for key in ("sigma_data", "sigma_min", "sigma_max", "rho", "beta_d", "beta_min", "cov_xy", "guidance", "churn_step_ratio",
+                    "min_std_angle", "max_std_angle", "min_std_length", "max_std_length"):
+            value = getattr(self, key)
+            if isinstance(value, str):  # PyYAML reads 1e-4 without a dot as a string
+                value = float(value)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                _fail(self, key, value, "a finite number")
+            setattr(self, key, float(value))
+        if self.pred_mode != "ve":
+            _fail(self, "pred_mode", self.pred_mode, "'ve' (the reference's bridge; its VP branch is never configured)")
+        if self.weight_schedule != "karras":
+            _fail(self, "weight_schedule", self.weight_schedule, "'karras' (1/sigma^2 + 1/sigma_data^2, the reference's)")
+        if self.cov_xy != 0.0:
+            _fail(self, "cov_xy", self.cov_xy, "0 (the reference value)")
+        if not 0 < self.sigma_min < self.sigma_max - 1e-4:
+            _fail(self, "sigma_min", self.sigma_min, f"0 < sigma_min < sigma_max - 1e-4 = {self.sigma_max - 1e-4}")
+        if self.sigma_data <= 0 or self.rho <= 0:
+            _fail(self, "sigma_data", (self.sigma_data, self.rho), "sigma_data > 0 and rho > 0")
+        if not 0 <= self.churn_step_ratio < 1:
+            _fail(self, "churn_step_ratio", self.churn_step_ratio, "a number in [0, 1)")
+        if self.sampler not in ("heun", "euler"):
+            _fail(self, "sampler", self.sampler, "'heun' (the reference YAML's 'euler' is accepted and, as there, unused)")
+        if self.sampler_name not in self.SIGMA_SAMPLERS:
+            _fail(self, "sampler_name", self.sampler_name, f"one of {list(self.SIGMA_SAMPLERS)}")
+        if self.prior_policy not in self.PRIORS:
+            _fail(self, "prior_policy", self.prior_policy, f"one of {list(self.PRIORS)}")
+        if self.action_dim != 2:
+            _fail(self, "action_dim", self.action_dim, "2 (normalised (x, y) deltas)")
+        self.angle_ranges = [[float(a), float(b)] for a, b in self.angle_ranges]
+        if len(self.angle_ranges) != self.class_num or any(a >= b for a, b in self.angle_ranges):
+            _fail(self, "angle_ranges", self.angle_ranges, f"class_num={self.class_num} [low, high] pairs in degrees with low < high")
+        if self.min_std_angle > self.max_std_angle or self.min_std_length > self.max_std_length:
+            _fail(self, "min_std_angle", (self.min_std_angle, self.max_std_angle), "min_std_* <= max_std_*")
+        if self.net_type != "vae_mlp" or self.latent_dim < 1 or self.layer < 1:
+            _fail(self, "net_type", (self.net_type, self.latent_dim, self.layer), "net_type 'vae_mlp', latent_dim >= 1, layer >= 1")
+
+
+CONFIGS: dict[str, type[PolicyConfig]] = {c.arch: c for c in (StrnetConfig, NomadConfig, VintConfig, NaviBridgerConfig)}
 
 
 def make_policy_config(arch: str, **overrides: Any) -> PolicyConfig:

@@ -6,10 +6,13 @@ bag converter, when that module is installed), or from frames and poses handed o
 nodes are taken every `every_s` seconds, every `every_m` metres of path, or every `every_n` frames.
 
 On disk a topomap is a folder of `0.png ... N-1.png` (the reference layout, which the reference
-`navigate.py` reads too) plus `topomap.yaml` with the source, the spacing rule, the poses when known
-and `provenance` (for a bag: the topics read, the yaw offset and the sampling rate; `odom_topic: null`
-when the bag has no odometry and the poses are unknown).
-Reference topomap folders without the YAML load as well.
+`navigate.py` reads too) plus `topomap.yaml`: `nodes` (the node count), `source`, `spacing` (the rule
+and the frames kept), `image_size`, `poses` ((N, 3) x, y, yaw, or null), `timestamps` and
+`provenance` (for a bag: the topics read, the yaw offset and the sampling rate, `odom_topic: null`
+when the bag has no odometry and the poses are unknown; for a simulator episode: its task, scene and
+start / goal). This is the only topomap format: `strnet topomap create`, `strnet sim topomap`
+(`strnet.sim.topomap`), `strnet navigate` and `strnet serve` all go through this class. Reference
+topomap folders without the YAML load as well, and so do maps of older `strnet sim topomap` versions.
 """
 
 from __future__ import annotations
@@ -177,8 +180,8 @@ class Topomap:
         preset: str | None = None,
         rate: float = 4.0,
     ) -> "Topomap":
-        """A ROS 1 / ROS 2 bag sampled at `rate` Hz (`replay.read_bag_route`; needs the `data` extra)."""
-        from strnet.deploy.replay import read_bag_route
+        """A ROS 1 / ROS 2 bag sampled at `rate` Hz (`bag_route.read_bag_route`; needs the `data` extra)."""
+        from strnet.deploy.bag_route import read_bag_route
 
         route = read_bag_route(bag, image_topic, odom_topic, rate, preset)
         if every_m is not None and route.poses is None:
@@ -250,7 +253,13 @@ class Topomap:
         metadata: dict[str, Any] = {}
         meta_path = folder / METADATA_FILE
         if meta_path.is_file():
-            metadata = yaml.safe_load(meta_path.read_text()) or {}
+            try:
+                metadata = yaml.safe_load(meta_path.read_text()) or {}
+            except yaml.YAMLError as error:
+                raise ValueError(f"{meta_path}: not valid YAML ({error})") from None
+            if not isinstance(metadata, dict):
+                raise ValueError(f"{meta_path}: expected a mapping of topomap keys, found {type(metadata).__name__}")
+            metadata = _upgrade_metadata(metadata, meta_path)
             if metadata.get("nodes", len(images)) != len(images):
                 raise ValueError(f"{meta_path}: says {metadata['nodes']} nodes but the folder holds {len(images)} images")
         return cls(
@@ -261,3 +270,17 @@ class Topomap:
             spacing=metadata.get("spacing", {}),
             provenance=metadata.get("provenance", {}),
         )
+
+
+def _upgrade_metadata(metadata: dict[str, Any], path: Path) -> dict[str, Any]:
+    """Maps written by `strnet sim topomap` before the formats were one: `nodes` was a list of
+    {index, x, y, yaw} and the episode keys sat at the top level. Read them as the current format."""
+    nodes = metadata.get("nodes")
+    if not isinstance(nodes, list):
+        return metadata
+    try:
+        poses = [[float(n["x"]), float(n["y"]), float(n["yaw"])] for n in nodes]
+    except (TypeError, KeyError, ValueError) as error:
+        raise ValueError(f"{path}: 'nodes' must be a node count (or the older list of {{x, y, yaw}} poses): {error!r}") from None
+    episode = {k: v for k, v in metadata.items() if k != "nodes"}
+    return {"nodes": len(nodes), "poses": poses, "source": f"sim:{episode.get('task', 'episode')}", "provenance": episode}

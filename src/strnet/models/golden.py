@@ -25,6 +25,7 @@ registered policy without a fixture is a failure, so a new architecture brings i
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import re
@@ -164,6 +165,8 @@ def regenerate_state_dict(keys: list[tuple[str, list[int], str]], seed: int) -> 
 def regenerate_inputs(golden: GoldenFile) -> dict[str, torch.Tensor]:
     """obs_img (2, 3*(c+1), H, W), goal_img (2, 3, H, W), and for the diffusion policies sample (2, 8, 2),
     timestep (2,); NoMaD also input_goal_mask (2,). Which optional inputs exist follows the file."""
+    if golden.model == "navibridger":
+        return regenerate_bridge_inputs(golden)
     config = golden.config
     width, height = config["image_size"]
     g = torch.Generator().manual_seed(golden.seed("input"))
@@ -179,6 +182,47 @@ def regenerate_inputs(golden: GoldenFile) -> dict[str, torch.Tensor]:
     return inputs
 
 
+# NaviBridger's fixed inputs (not drawn): the UNet's non-integer times, the denoiser's and the loss's sigmas.
+BRIDGE_FIXED = {
+    "timestep": torch.tensor([-248.5, 358.75]),
+    "sigma": torch.tensor([0.37, 4.2]),
+    "loss.sigma": torch.tensor([0.0, 7.0]),
+}
+CVAE_LATENT_SEED, CVAE_EPS_SEED = 4, 6
+
+
+def regenerate_bridge_inputs(golden: GoldenFile) -> dict[str, torch.Tensor]:
+    """The NaviBridger inputs, drawn from one generator (input_seed) in the fixture's order: images, UNet
+    sample, denoiser x and x_T, loss x_0 / x_T / noise, then the handcraft states or the cVAE action; the
+    cVAE latent and reparameterisation noise come from generators of their own. B and L follow the file."""
+    config = golden.config
+    width, height = config["image_size"]
+    b, length, _ = golden.tensors["input.sample"].shape
+    g = torch.Generator().manual_seed(golden.seed("input"))
+    inputs = {
+        "obs_img": torch.randn(b, 3 * (config["context_size"] + 1), height, width, generator=g),
+        "goal_img": torch.randn(b, 3, height, width, generator=g),
+    }
+    for name in ("sample", "x_t", "x_T"):
+        inputs[name] = torch.randn(b, length, 2, generator=g)
+    inputs["loss.x_start"] = torch.rand(b, length, 2, generator=g) * 2 - 1
+    inputs["loss.x_T"] = torch.randn(b, length, 2, generator=g)
+    inputs["loss.noise"] = torch.randn(b, length, 2, generator=g)
+    if "input.handcraft.class_probs" in golden.tensors:
+        rows = golden.tensors["input.handcraft.class_probs"].shape[0]
+        inputs["handcraft.class_probs"] = torch.softmax(0.5 * torch.randn(rows, config["class_num"], generator=g), dim=-1)
+        inputs["handcraft.coords"] = 1.5 * torch.randn(rows, length, 2, generator=g)
+    if "input.cvae.naction" in golden.tensors:
+        inputs["cvae.naction"] = torch.rand(b, length, 2, generator=g) * 2 - 1
+        latent = config["latent_dim"]
+        inputs["cvae.latent"] = torch.randn(b, latent, generator=torch.Generator().manual_seed(CVAE_LATENT_SEED))
+        inputs["cvae.eps"] = torch.randn(b, latent, generator=torch.Generator().manual_seed(CVAE_EPS_SEED))
+    inputs.update({k: v.clone() for k, v in BRIDGE_FIXED.items()})
+    inputs["input_goal_mask"] = torch.tensor(GOAL_MASK)
+    inputs["trace.samples_per_input"] = golden.tensors["input.trace.samples_per_input"].clone()
+    return inputs
+
+
 def check_regeneration(golden: GoldenFile, state: Mapping[str, torch.Tensor], inputs: Mapping[str, torch.Tensor]) -> None:
     """Raise GoldenMismatch naming every key whose sum, and every input whose values, disagree with the file."""
     problems = []
@@ -186,7 +230,7 @@ def check_regeneration(golden: GoldenFile, state: Mapping[str, torch.Tensor], in
     if len(sums) != len(state):
         problems.append(f"{len(state)} keys regenerated, the file has {len(sums)} weight sums")
     for (key, value), expected in zip(state.items(), sums.tolist()):
-        found = float(value.double().sum())
+        found = float(value.sum(dtype=torch.float64))
         if not math.isclose(found, expected, rel_tol=1e-9, abs_tol=1e-6):
             problems.append(f"weight sum of {key}: expected {expected!r}, regenerated {found!r}")
     for name, check in (("obs_img", "check.obs_img_head"), ("goal_img", "check.goal_img_head")):
@@ -209,7 +253,29 @@ def load_golden_policy(golden: GoldenFile) -> tuple[torch.nn.Module, dict[str, t
     state = regenerate_state_dict(golden.keys, golden.seed("weight"))
     inputs = regenerate_inputs(golden)
     check_regeneration(golden, state, inputs)
-    return load_official(state, arch=golden.model, **golden.config), inputs
+    if golden.model != "navibridger":
+        return load_official(state, arch=golden.model, **golden.config), inputs
+    from strnet.config import CONFIGS
+
+    names = {f.name for f in dataclasses.fields(CONFIGS["navibridger"])}
+    config = {k: v for k, v in golden.config.items() if k in names}  # drops model_type, vision_encoder
+    prior_state = None
+    if "prior_keys" in golden.metadata:
+        prior_keys = [(k, list(shape), dtype) for k, shape, dtype in json.loads(golden.metadata["prior_keys"])]
+        prior_state = regenerate_state_dict(prior_keys, golden.seed("weight"))
+        check_weight_sums(golden, prior_state, "check.prior_weight_sums")
+    return load_official(state, arch="navibridger", prior_checkpoint=prior_state, **config), inputs
+
+
+def check_weight_sums(golden: GoldenFile, state: Mapping[str, torch.Tensor], name: str) -> None:
+    sums = golden.tensors[name]
+    problems = [] if len(sums) == len(state) else [f"{len(state)} keys regenerated, the file has {len(sums)} sums in {name}"]
+    for (key, value), expected in zip(state.items(), sums.tolist()):
+        found = float(value.sum(dtype=torch.float64))
+        if not math.isclose(found, expected, rel_tol=1e-9, abs_tol=1e-6):
+            problems.append(f"weight sum of {key}: expected {expected!r}, regenerated {found!r}")
+    if problems:
+        raise GoldenMismatch(f"{golden.path}: regeneration under {RULE} disagrees:\n  " + "\n  ".join(problems[:10]))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -314,19 +380,223 @@ def trace_comparisons(policy, golden: GoldenFile, inputs: Mapping[str, torch.Ten
     return results
 
 
-CHECKS = {"forward": forward_comparisons, "trace": trace_comparisons}
+# ---------------------------------------------------------------------------------------------
+# NaviBridger (kind "forward+trace"): heads, denoiser internals, drift, loss, priors, bridge trace
 
 
-def check_fixture(name_or_path: str | Path) -> list[Comparison]:
-    """Regenerate, load and compare one fixture; raises GoldenMismatch when regeneration fails."""
-    golden = read_golden(name_or_path)
+def _navibridger():
+    from strnet.models import navibridger
+
+    return navibridger
+
+
+def _bridge_denoise(policy, inputs, stored):
+    return policy.denoise(stored["input.x_t"], inputs["sigma"], stored["output.vision_encoder"])
+
+
+def _bridge_scalings(index: int):
+    def output(policy, inputs, stored):
+        return _navibridger().bridge_scalings(inputs["sigma"], policy.config.sigma_max, policy.config.sigma_data)[index]
+
+    return output
+
+
+def _bridge_drift(policy, inputs, stored):
+    """(ode, sde, g^2) at (x_t, sigma) with the stored denoised output, clamped as the sampler clamps it."""
+    from strnet.models.navibridger import ode_drift, sde_drift
+
+    x, sigma = inputs["x_t"], inputs["sigma"]
+    denoised = stored["output.denoise.denoised"].clamp(-1, 1)
+    sde, g2 = sde_drift(x, sigma, denoised)
+    return ode_drift(x, sigma, denoised, inputs["x_T"], policy.config.sigma_max, policy.config.guidance), sde, g2
+
+
+def _bridge_loss(name: str):
+    def output(policy, inputs, stored):
+        terms = policy.bridge_losses(inputs["loss.x_start"], inputs["loss.sigma"], inputs["loss.x_T"], inputs["loss.noise"],
+                                     stored["output.vision_encoder"])
+        return terms[name]
+
+    return output
+
+
+def _bridge_prior(policy, inputs, stored):
+    """The stand-alone prior sample: handcraft from the stored states with torch seed prior_seed and numpy
+    seed prior_numpy_seed; cvae from the stored latent."""
+    return _handcraft_prior(policy, inputs)[0] if policy.prior.name == "handcraft" else policy.prior.module.decode(
+        inputs["obs_img"], inputs["cvae.latent"])
+
+
+def _handcraft_prior(policy, inputs, golden_seeds: tuple[int, int] = (4, 5)):
+    import numpy as np
+
+    record: dict = {}
+    prior = policy.prior.from_states(inputs["handcraft.class_probs"], inputs["handcraft.coords"],
+                                     torch.Generator().manual_seed(golden_seeds[0]), np.random.RandomState(golden_seeds[1]), record)
+    return prior, record
+
+
+def _handcraft_draw(name: str):
+    def output(policy, inputs, stored):
+        value = torch.as_tensor(_handcraft_prior(policy, inputs)[1][name])
+        return value[:, None] if name == "positions" else value
+
+    return output
+
+
+def _cvae_loss(name: str):
+    def output(policy, inputs, stored):
+        terms = policy.prior.module.losses(inputs["obs_img"], inputs["cvae.naction"], inputs["cvae.eps"], CVAE_ANNEAL)
+        return terms[name]
+
+    return output
+
+
+CVAE_ANNEAL = 0.05  # the fixture's anneal factor before its cVAE loss call
+
+FORWARD_OUTPUTS.update({
+    "output.states_pred_net.class_probs": lambda policy, inputs, stored: policy.predict_states(stored["output.vision_encoder"])[0],
+    "output.states_pred_net.coords": lambda policy, inputs, stored: policy.predict_states(stored["output.vision_encoder"])[1],
+    "output.denoise.c_skip": _bridge_scalings(0),
+    "output.denoise.c_out": _bridge_scalings(1),
+    "output.denoise.c_in": _bridge_scalings(2),
+    "output.denoise.timestep": lambda policy, inputs, stored: _navibridger().network_time(inputs["sigma"]),
+    "output.denoise.model_output": lambda policy, inputs, stored: _bridge_denoise(policy, inputs, stored)[0],
+    "output.denoise.denoised": lambda policy, inputs, stored: _bridge_denoise(policy, inputs, stored)[1],
+    "output.drift.ode": lambda policy, inputs, stored: _bridge_drift(policy, inputs, stored)[0],
+    "output.drift.sde": lambda policy, inputs, stored: _bridge_drift(policy, inputs, stored)[1],
+    "output.drift.sde_gt2": lambda policy, inputs, stored: _bridge_drift(policy, inputs, stored)[2],
+    **{f"output.loss.{k}": _bridge_loss(k) for k in ("x_t", "denoised", "weights", "mse", "xs_mse")},
+    "output.prior": _bridge_prior,
+    **{f"output.handcraft.{k}": _handcraft_draw(k) for k in ("category", "angle", "length", "h", "positions")},
+    **{f"output.cvae.{k}": _cvae_loss(k) for k in ("loss", "rec_loss", "kl_loss", "post_mean", "post_std")},
+    "output.cvae.anneal_factor_after": lambda policy, inputs, stored: torch.tensor(
+        _navibridger().next_anneal_factor(CVAE_ANNEAL), dtype=torch.float64),
+})
+
+
+def bridge_trace_setup(policy, golden: GoldenFile, inputs: Mapping[str, torch.Tensor]):
+    """(cond (BS, D), observation stacks (BS, ...) or None, trace generator, numpy generator or None) as the
+    trace drew them: cond = the reference encoder output repeated per sample (repeat_interleave)."""
+    import numpy as np
+
+    s = int(inputs["trace.samples_per_input"])
+    cond = golden.tensors["output.vision_encoder"].repeat_interleave(s, 0)
+    obs = inputs["obs_img"].repeat_interleave(s, 0) if policy.prior.needs_observations else None
+    rng = np.random.RandomState(golden.seed("trace_numpy")) if "trace_numpy_seed" in golden.metadata else None
+    return cond, obs, torch.Generator().manual_seed(golden.seed("trace")), rng
+
+
+@torch.no_grad()
+def bridge_trace_comparisons(policy, golden: GoldenFile, inputs: Mapping[str, torch.Tensor]) -> list[Comparison]:
+    """The Heun bridge trace, teacher-forced: every denoiser call starts from the stored state before it and
+    every state update from the stored denoised values, so no error carries from one step to the next.
+    The prior sample (x_T) and the step noise are drawn from the trace seed as the reference drew them."""
+    from strnet.models.navibridger import ode_drift, sde_drift
+
+    t = golden.tensors
+    cfg = policy.config
+    results = [compare("trace.sigmas", policy.sigmas.cpu(), t["trace.sigmas"]),
+               compare("trace.nfe", torch.tensor(policy.nfe), t["trace.nfe"])]
+    cond, obs, generator, rng = bridge_trace_setup(policy, golden, inputs)
+    if policy.prior.name == "handcraft":
+        record: dict = {}
+        probs, coords = policy.predict_states(cond)
+        x_T = policy.prior.from_states(probs, coords, generator, rng, record)
+        record["positions"] = record["positions"][:, None]
+        results += [compare(f"trace.prior.{k}", torch.as_tensor(record[k]), t[f"trace.prior.{k}"])
+                    for k in ("category", "angle", "length", "h", "positions")]
+    else:
+        if policy.prior.name == "cvae":
+            latent_head = t["check.trace_latent_head"]
+            state = generator.get_state()
+            latent = torch.randn(cond.shape[0], cfg.latent_dim, generator=generator).flatten()[: latent_head.numel()]
+            results.append(compare("check.trace_latent_head", latent, latent_head))
+            generator.set_state(state)
+        x_T = policy.sample_prior(cond, obs, generator, rng)
+    results.append(compare("trace.x_T", x_T, t["trace.x_T"]))
+    x_T = t["trace.x_T"]
+    sigmas, x = t["trace.sigmas"], x_T
+    n = x.shape[0]
+    noise_heads = []
+
+    def call(prefix: str, x_in: torch.Tensor, sigma: torch.Tensor) -> None:
+        model_output, denoised = policy.denoise(x_in, sigma.expand(n), cond)
+        results.append(compare(f"{prefix}.model_output", model_output, t[f"{prefix}.model_output"]))
+        results.append(compare(f"{prefix}.denoised", denoised.clamp(-1, 1), t[f"{prefix}.denoised"]))
+
+    for i in range(len(sigmas) - 1):
+        sigma, sigma_next = sigmas[i], sigmas[i + 1]
+        step = f"trace.step{i}"
+        sigma_hat = (sigma_next - sigma) * cfg.churn_step_ratio + sigma
+        call(f"{step}.churn", x, sigma)
+        d_1, g2 = sde_drift(x, sigma, t[f"{step}.churn.denoised"])
+        dt = sigma_hat - sigma
+        noise = torch.randn(x.shape, generator=generator)
+        noise_heads.append(noise.flatten()[:16])
+        x_churn = x + d_1 * dt + noise * (dt.abs() ** 0.5) * g2.sqrt()
+        results.append(compare(f"{step}.x_churn", x_churn, t[f"{step}.x_churn"]))
+        x_churn = t[f"{step}.x_churn"]
+        call(f"{step}.heun1", x_churn, sigma_hat)
+        d = ode_drift(x_churn, sigma_hat, t[f"{step}.heun1.denoised"], x_T, cfg.sigma_max, cfg.guidance)
+        dt = sigma_next - sigma_hat
+        if sigma_next == 0:
+            x_next = x_churn + d * dt
+        else:
+            x_2 = x_churn + d * dt
+            call(f"{step}.heun2", x_2, sigma_next)
+            d_2 = ode_drift(x_2, sigma_next, t[f"{step}.heun2.denoised"], x_T, cfg.sigma_max, cfg.guidance)
+            x_next = x_churn + (d + d_2) / 2 * dt
+        results.append(compare(f"{step}.x_next", x_next, t[f"{step}.x_next"]))
+        x = t[f"{step}.x_next"]
+    results.append(compare("check.trace_noise_head", torch.stack(noise_heads), t["check.trace_noise_head"]))
+    results.append(compare("trace.x0", x.clamp(-1, 1), t["trace.x0"]))
+    results.append(compare("trace.waypoints", policy.waypoints_from_normalized(t["trace.x0"]), t["trace.waypoints"]))
+    return results
+
+
+@torch.no_grad()
+def bridge_free_running(policy, golden: GoldenFile, inputs: Mapping[str, torch.Tensor]) -> list[Comparison]:
+    """The same trace run free from the seeds: prior, then the sampler, each state against the stored one."""
+    t = golden.tensors
+    cond, obs, generator, rng = bridge_trace_setup(policy, golden, inputs)
+    x_T = policy.sample_prior(cond, obs, generator, rng)
+    states: dict[str, torch.Tensor] = {}
+    x0 = policy.sample_normalized(cond, x_T, generator, on_step=lambda i, r: states.update(
+        {f"trace.step{i}.{k}": v for k, v in r.items()}))
+    results = [compare("free.trace.x_T", x_T, t["trace.x_T"])]
+    results += [compare(f"free.{k}", v, t[k]) for k, v in states.items()]
+    results.append(compare("free.trace.x0", x0, t["trace.x0"]))
+    results.append(compare("free.trace.waypoints", policy.waypoints_from_normalized(x0), t["trace.waypoints"]))
+    return results
+
+
+def bridge_comparisons(policy, golden: GoldenFile, inputs: Mapping[str, torch.Tensor]) -> list[Comparison]:
+    return [*forward_comparisons(policy, golden, inputs), *bridge_trace_comparisons(policy, golden, inputs),
+            *bridge_free_running(policy, golden, inputs)]
+
+
+CHECKS = {"forward": forward_comparisons, "trace": trace_comparisons, "forward+trace": bridge_comparisons}
+
+
+Loader = Callable[[str], tuple[Any, Mapping[str, torch.Tensor], GoldenFile]]
+
+
+def check_fixture(name_or_path: str | Path, load: Loader | None = None) -> list[Comparison]:
+    """Regenerate, load and compare one fixture; raises GoldenMismatch when regeneration fails.
+
+    `load(name) -> (policy, inputs, fixture)` replaces the loading (a test suite passes its cache)."""
+    if load is not None:
+        policy, inputs, golden = load(str(name_or_path))
+    else:
+        golden = read_golden(name_or_path)
+        policy, inputs = load_golden_policy(golden)
     if golden.kind not in CHECKS:
         raise GoldenMismatch(f"{golden.path}: unknown kind {golden.kind!r}; known: {sorted(CHECKS)}")
-    policy, inputs = load_golden_policy(golden)
     return CHECKS[golden.kind](policy, golden, inputs)
 
 
-def selftest(archs: list[str] | None = None) -> dict[str, list[Comparison]]:
+def selftest(archs: list[str] | None = None, load: Loader | None = None) -> dict[str, list[Comparison]]:
     """Every shipped fixture of every registered policy (or of `archs`).
 
     Raises:
@@ -341,4 +611,4 @@ def selftest(archs: list[str] | None = None) -> dict[str, list[Comparison]]:
     missing = [a for a in archs if a not in by_model]
     if missing:
         raise GoldenMismatch(f"no golden fixture for the registered policies {missing} in {FIXTURE_DIR}")
-    return {name: check_fixture(name) for arch in archs for name in by_model[arch]}
+    return {name: check_fixture(name, load) for arch in archs for name in by_model[arch]}

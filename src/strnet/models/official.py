@@ -33,7 +33,9 @@ from strnet.models.policy import build_policy
 UNUSED_KEY = re.compile(r"(^|\.)(_fc\.(weight|bias)|sa_layer\..+)$")
 # Our additions to the reference modules (not in the official layout).
 EXTENSION_KEYS = ("vision_encoder.goal_null_token",)
+# Checked in order: a NaviBridger file also carries NoMaD's marker.
 ARCH_MARKERS = {
+    "navibridger": "states_pred_net.network.0.weight",
     "strnet": "vision_encoder.final_proj.1.weight",
     "nomad": "vision_encoder.compress_obs_enc.weight",
     "vint": "decoder.output_layers.0.weight",
@@ -41,9 +43,11 @@ ARCH_MARKERS = {
 TRUNK_PREFIXES = {
     "strnet": ("vision_encoder.obs_encoder.", "vision_encoder.goal_encoder."),
     "nomad": ("vision_encoder.obs_encoder.", "vision_encoder.goal_encoder."),
+    "navibridger": ("vision_encoder.obs_encoder.", "vision_encoder.goal_encoder."),
     "vint": ("obs_encoder.", "goal_encoder."),
 }
-TEMPLATE_PREFIXES = {"nomad": ("vision_encoder.sa_layer.", "vision_encoder.sa_encoder."), "vint": ("decoder.sa_layer.", "decoder.sa_decoder.")}
+TEMPLATE_PREFIXES = {"nomad": ("vision_encoder.sa_layer.", "vision_encoder.sa_encoder."),
+                     "navibridger": ("vision_encoder.sa_layer.", "vision_encoder.sa_encoder."), "vint": ("decoder.sa_layer.", "decoder.sa_decoder.")}
 
 
 class CheckpointError(ValueError):
@@ -142,7 +146,7 @@ def _count(state: Mapping[str, torch.Tensor], pattern: str) -> int:
 def infer_config(state: Mapping[str, torch.Tensor], arch: str) -> dict[str, Any]:
     """Config values that the weights determine (context size, encoding size, layers, K, ...)."""
     config: dict[str, Any] = {}
-    if arch in ("strnet", "nomad"):
+    if arch in ("strnet", "nomad", "navibridger"):
         levels = _count(state, r"noise_pred_net\.down_modules\.(\d+)\.0\.blocks\.0\.block\.0\.weight")
         config["down_dims"] = [int(state[f"noise_pred_net.down_modules.{i}.0.blocks.0.block.0.weight"].shape[0]) for i in range(levels)]
     if arch == "strnet":
@@ -160,7 +164,11 @@ def infer_config(state: Mapping[str, torch.Tensor], arch: str) -> dict[str, Any]
                 config["K_list"] = [int(state[f"vision_encoder.st_gnn.{i}.mr_conv.scale_weights"].shape[0]) for i in range(layers)]
         else:
             config["spatial_aggregation"] = config["temporal_fusion"] = False
-    elif arch == "nomad":
+    if arch == "navibridger":
+        # The states head ends in class_num + 2 len_traj_pred outputs; the split needs one of the two.
+        outputs = int(state["states_pred_net.network.4.weight"].shape[0])
+        config["_states_outputs"] = outputs
+    if arch in ("nomad", "navibridger"):
         config["encoding_size"] = d = int(state["vision_encoder.compress_obs_enc.weight"].shape[0])
         config["context_size"] = int(state["vision_encoder.positional_encoding.pos_enc"].shape[1]) - 2
         config["mha_num_attention_layers"] = _count(state, r"vision_encoder\.sa_encoder\.layers\.(\d+)\.")
@@ -192,29 +200,65 @@ def _resolve_vint_actions(state: Mapping[str, torch.Tensor], config: dict[str, A
         config[key] = value
 
 
+def _resolve_states_head(outputs: int, config: dict[str, Any], where: str) -> None:
+    """NaviBridger's states head has class_num + 2 len_traj_pred outputs (5 + 16 at the default)."""
+    length = int(config.get("len_traj_pred", 8))
+    classes = int(config.get("class_num", outputs - 2 * length))
+    if classes + 2 * length != outputs or classes < 1:
+        raise CheckpointError(
+            f"{where}: states_pred_net has {outputs} outputs, which is not class_num={classes} + 2 * len_traj_pred={length}"
+        )
+    config["class_num"] = classes
+
+
 # ---------------------------------------------------------------------------------------------
 # Loading and saving
 
 
 def load_official(
-    source: str | Path | Mapping[str, Any], arch: str | None = None, trust_pickle: bool = False, **config: Any
+    source: str | Path | Mapping[str, Any],
+    arch: str | None = None,
+    trust_pickle: bool = False,
+    prior: str | None = None,
+    prior_checkpoint: str | Path | Mapping[str, Any] | None = None,
+    **config: Any,
 ) -> nn.Module:
-    """A reference checkpoint (path or state dict) -> an eval-mode policy with its weights."""
+    """A reference checkpoint (path or state dict) -> an eval-mode policy with its weights.
+
+    NaviBridger: `prior` is the reference's `prior_policy` (gaussian, handcraft, cvae); the cVAE prior's
+    weights are a second file, `prior_checkpoint` (the reference's `{"net", "ema"}` file, a state dict or
+    a .safetensors file), loaded strictly.
+    """
     state, where = read_state_dict(source, trust_pickle=trust_pickle)
     detected = detect_arch(state)
     if detected is None:
         sample = ", ".join(list(state)[:5])
-        raise CheckpointError(f"{where}: not a STRNet, NoMaD or ViNT checkpoint (first keys: {sample})")
+        raise CheckpointError(f"{where}: not a STRNet, NoMaD, ViNT or NaviBridger checkpoint (first keys: {sample})")
     if arch is not None and arch != detected:
         raise CheckpointError(f"{where}: asked for arch={arch!r}, but the file is a {detected} checkpoint")
+    if detected != "navibridger" and (prior is not None or prior_checkpoint is not None):
+        raise CheckpointError(f"{where}: prior and prior_checkpoint belong to NaviBridger, but the file is a {detected} checkpoint")
+    if prior is not None:
+        config["prior_policy"] = prior
+    if isinstance(prior_checkpoint, (str, Path)):
+        config["prior_checkpoint"] = str(prior_checkpoint)
     inferred = infer_config(state, detected)
+    states_outputs = inferred.pop("_states_outputs", None)
     for key, value in config.items():
         if key in inferred and not _agrees(key, inferred[key], value):
             raise CheckpointError(f"{where}: {key}={value!r} was given, but the file has {key}={inferred[key]!r}")
     merged = {**inferred, **config}
     if detected == "vint":
         _resolve_vint_actions(state, merged)
+    if states_outputs is not None:
+        _resolve_states_head(states_outputs, merged, where)
     policy = build_policy(detected, **merged)
+    if isinstance(prior_checkpoint, Mapping):
+        from strnet.models.navibridger import load_cvae_weights
+
+        if policy.prior.module is None:
+            raise CheckpointError(f"{where}: a prior_checkpoint was given for the {policy.prior.name} prior, which has no network")
+        load_cvae_weights(policy.prior.module, prior_checkpoint)
     unused = {k: v for k, v in state.items() if UNUSED_KEY.search(k)}
     weights = {k: v for k, v in state.items() if k not in unused}
     _check_layout(policy, weights, where, merged)

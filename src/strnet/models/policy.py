@@ -195,6 +195,10 @@ def _build_vint(config: VintConfig) -> VintPolicy:
     return VintPolicy(config)
 
 
+# NaviBridger lives in its own module and registers itself there (it imports NavPolicy from here).
+from strnet.models import navibridger as _navibridger  # noqa: E402,F401
+
+
 def list_policies() -> list[str]:
     return POLICIES.names()
 

@@ -1,8 +1,11 @@
-"""Topological maps on disk: node images `0.jpg ... K-1.jpg` and `topomap.yaml` with node poses.
+"""The topological maps of simulator episodes, in the one topomap format of `strnet.deploy.Topomap`.
 
-`topomap.yaml` holds `nodes: [{index, x, y, yaw}, ...]` (metres, radians, world frame of the scene),
-plus the scene family/seed, the route's start and goal poses and its length, so a map can be matched to
-its evaluation episode.
+`strnet sim topomap` renders an evaluation episode's route nodes and writes them with
+`Topomap.save` (node images `0.png ... K-1.png`, `topomap.yaml` with `nodes: K`, `poses` (x, y, yaw
+in the scene's world frame) and `provenance`). The episode's identity (task, env, episode index,
+scene family and seed, start and goal poses, route length) goes into `provenance`, so that a map
+can be matched to its evaluation episode; `strnet navigate` and `strnet serve` load the folder as
+any other topomap.
 """
 
 from __future__ import annotations
@@ -12,37 +15,33 @@ from typing import Any
 
 import numpy as np
 
+from strnet.deploy.topomap import Topomap
+
 
 def write_topomap(folder: Path, images: list[np.ndarray], poses: np.ndarray, meta: dict[str, Any]) -> Path:
-    import yaml
-    from PIL import Image
-
+    """Node images (H, W, 3) uint8 and poses (K, 3) of an episode -> a topomap folder."""
     if len(images) != len(poses):
         raise ValueError(f"topomap needs one pose per image, got {len(images)} images and {len(poses)} poses")
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    for i, image in enumerate(images):
-        Image.fromarray(np.asarray(image, dtype=np.uint8)).save(folder / f"{i}.jpg", quality=95)
-    nodes = [{"index": i, "x": float(p[0]), "y": float(p[1]), "yaw": float(p[2])} for i, p in enumerate(poses)]
-    (folder / "topomap.yaml").write_text(yaml.safe_dump({**meta, "nodes": nodes}, sort_keys=False))
-    return folder
+    source = f"sim:{meta.get('task', 'episode')}/{meta.get('env', '')}/{meta.get('episode', '')}"
+    topomap = Topomap([np.asarray(image, dtype=np.uint8) for image in images], poses=np.asarray(poses, dtype=np.float64),
+                      source=source, spacing={"nodes": "route planner nodes"}, provenance=_plain(meta))
+    return topomap.save(folder)
 
 
 def read_topomap(folder: Path) -> tuple[list[np.ndarray], np.ndarray, dict[str, Any]]:
-    """(images, poses (K, 3), metadata) of a topological map folder."""
-    import yaml
-    from PIL import Image
+    """(images, poses (K, 3), episode metadata) of a simulator topomap folder."""
+    topomap = Topomap.load(folder)
+    if topomap.poses is None:
+        raise ValueError(f"{folder}: the topomap has no poses; a simulator topomap always has them")
+    return topomap.images, topomap.poses, topomap.provenance
 
-    folder = Path(folder)
-    meta_path = folder / "topomap.yaml"
-    if not meta_path.exists():
-        raise FileNotFoundError(f"{folder} is not a topological map: missing topomap.yaml")
-    meta = yaml.safe_load(meta_path.read_text())
-    poses = np.array([[n["x"], n["y"], n["yaw"]] for n in meta["nodes"]], dtype=float).reshape(-1, 3)
-    images = []
-    for i in range(len(poses)):
-        path = folder / f"{i}.jpg"
-        if not path.exists():
-            raise FileNotFoundError(f"topological map {folder}: node image {path.name} missing")
-        images.append(np.asarray(Image.open(path).convert("RGB")))
-    return images, poses, meta
+
+def _plain(value: Any) -> Any:
+    """NumPy scalars and arrays in the episode metadata -> YAML-safe Python values."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
