@@ -46,3 +46,43 @@ def test_robot_yaml_reference_keys(tmp_path):
     path.write_text("max_v: -1\n")
     with pytest.raises(ValueError, match="max_v"):
         RobotConfig.from_yaml(path)
+
+
+def _reference_pd(waypoint, max_v, max_w, dt, eps=1e-8):
+    """The reference pd_controller.py law, re-derived from its description: NumPy arithmetic, the
+    angle wrapped by `theta % 2 pi`, minus 2 pi unless strictly inside (-pi, pi)."""
+    import numpy as np
+
+    def wrap(theta):
+        theta %= 2 * np.pi
+        return theta if -np.pi < theta < np.pi else theta - 2 * np.pi
+
+    dx, dy = waypoint[0], waypoint[1]
+    if len(waypoint) == 4 and np.abs(dx) < eps and np.abs(dy) < eps:
+        v, w = 0, wrap(np.arctan2(waypoint[3], waypoint[2])) / dt
+    elif np.abs(dx) < eps:
+        v, w = 0, np.sign(dy) * np.pi / (2 * dt)
+    else:
+        v, w = dx / dt, np.arctan(dy / dx) / dt
+    return float(np.clip(v, 0, max_v)), float(np.clip(w, -max_w, max_w))
+
+
+def test_pd_law_equals_the_reference_on_random_and_edge_waypoints():
+    """Property test: 20,000 random waypoints plus the edge cases (heading exactly +-pi, dx = 0 with
+    dy = 0, tiny or negative dy, |dx| just below and above EPS) give bit-identical commands."""
+    import numpy as np
+
+    rng = np.random.default_rng(13)
+    cases = [list(map(float, w)) for w in rng.normal(0, 0.3, (10_000, 2))]
+    cases += [list(map(float, w)) for w in np.concatenate([np.zeros((10_000, 2)), rng.normal(size=(10_000, 2))], axis=1)]
+    tiny = [0.0, 1e-12, -1e-12, 1e-9, -1e-9, 9.9e-9, 1e-8, -1e-8, 5e-3]
+    cases += [[dx, dy] for dx in tiny for dy in tiny + [0.3, -0.3]]
+    cases += [[0.0, 0.0, c, s] for c, s in ((-1.0, 0.0), (-1.0, -0.0), (1.0, 0.0), (0.0, 1.0), (0.0, -1.0), (-1.0, 1e-17), (-1.0, -1e-17))]
+    cases += [[1e-9, -1e-9, -1.0, 0.0], [0.0, 0.0, -0.5, 0.0]]
+    for max_w in (0.4, 100.0):  # 100: wide enough that the heading turns are not clipped
+        for waypoint in cases:
+            assert pd_command(waypoint, 0.2, max_w, 0.25) == _reference_pd(waypoint, 0.2, max_w, 0.25), waypoint
+    # Heading exactly pi wraps to -pi, as in the reference (a full left / right turn are the same).
+    assert pd_command([0.0, 0.0, -1.0, 0.0], 0.2, 100.0, 0.25) == (0.0, -math.pi / 0.25)
+    # dx = 0 and a tiny dy: the reference turns fully (sign(dy)), and not at all when dy is exactly 0.
+    assert pd_command([0.0, 1e-12], 0.2, 0.4, 0.25) == (0.0, 0.4) and pd_command([0.0, 0.0], 0.2, 0.4, 0.25) == (0.0, 0.0)

@@ -20,8 +20,9 @@ import pytest
 
 from strnet.deploy.backend import TorchBackend
 from strnet.deploy.navigator import Navigator, NavigatorConfig
+from strnet.deploy.pd_controller import pd_command
 from strnet.deploy.robot_config import RobotConfig
-from strnet.deploy.ros_common import NavigationNodeCore, NodeParams, image_payload_to_rgb, rgb_to_image_payload, sampled_actions_data
+from strnet.deploy.ros_common import NavigationNodeCore, NodeParams, image_payload_to_rgb, rgb_to_image_payload, waypoint_data
 from test_deploy_support import frames, one_thread, save_checkpoint, tiny_policy  # noqa: F401 (autouse fixture)
 
 DIST_PACKAGES = "/usr/lib/python3/dist-packages"
@@ -42,19 +43,41 @@ def test_image_payload_decoding():
         image_payload_to_rgb("32FC1", 4, 5, 20, b"\x00" * 80)
 
 
+def test_topic_names_from_robot_yaml(tmp_path):
+    # No robot.yaml: the reference names, the velocity on the reference mux input.
+    assert NodeParams.defaults() == NodeParams() and NodeParams().cmd_vel_topic == "/cmd_vel_mux/input/navi"
+    path = tmp_path / "robot.yaml"
+    path.write_text("max_v: 0.2\nmax_w: 0.4\nframe_rate: 4\nvel_navi_topic: /mux/navi\nvel_teleop_topic: /mux/teleop\n"
+                    "image_topic: /front/image_raw\ncompressed: true\n")
+    robot = RobotConfig.from_yaml(path)
+    params = NodeParams.defaults(robot)
+    assert (params.cmd_vel_topic, params.image_topic, params.compressed, params.waypoint_topic) == ("/mux/navi", "/front/image_raw", True, "/waypoint")
+    # A ROS parameter that is set wins over robot.yaml.
+    params = NodeParams.from_lookup(lambda name, default: "/cam" if name == "image_topic" else default, robot)
+    assert params.image_topic == "/cam" and params.cmd_vel_topic == "/mux/navi"
+    path.write_text("vel_navi_topic: 3\n")
+    with pytest.raises(ValueError, match="vel_navi_topic"):
+        NodeParams.defaults(RobotConfig.from_yaml(path))
+
+
 def test_core_ticks_and_params():
     params = NodeParams.from_lookup(lambda name, default: "/cam" if name == "image_topic" else default)
     assert params.image_topic == "/cam" and params.waypoint_topic == "/waypoint" and params.reached_goal_topic == "/topoplan/reached_goal"
-    navigator = Navigator(TorchBackend(tiny_policy("nomad")), NavigatorConfig(num_samples=2, robot=RobotConfig(waypoint_timeout=1.0)))
+    robot = RobotConfig(max_v=0.3, frame_rate=5, waypoint_timeout=1.0)
+    navigator = Navigator(TorchBackend(tiny_policy("nomad")), NavigatorConfig(num_samples=2, robot=robot))
     core = NavigationNodeCore(navigator, params)
     assert core.on_control_tick(0.0) is None  # no frame yet
     for t, frame in enumerate(frames(3)):
         core.on_image(frame)
         decision = core.on_control_tick(float(t))
     assert core.on_control_tick(3.0) is None  # no new frame since the last tick
-    assert decision.ready and len(sampled_actions_data(decision)) == 1 + 2 * 8 * 2
+    # /sampled_actions: a leading 0, then normalised units (the reference's); /waypoint is metres.
+    actions = np.asarray(core.sampled_actions(decision))
+    assert actions.shape == (1 + 2 * 8 * 2,) and actions[0] == 0
+    np.testing.assert_allclose(actions[1:].reshape(2, 8, 2) * robot.metres_per_unit, decision.trajectories, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(waypoint_data(decision), actions[1:].reshape(2, 8, 2)[0, 2] * 0.06, rtol=1e-6)
     v, w = core.on_pd_tick(2.5)
-    assert (v, w) == core.controller.command(decision.waypoint)
+    assert (v, w) == core.controller.command(waypoint_data(decision))  # the command of the published float32 waypoint
     assert core.on_pd_tick(3.5) == (0.0, 0.0)  # waypoint older than the timeout
 
 
@@ -89,6 +112,9 @@ def test_ros1_node_against_real_master(tmp_path):
            "ROS_LOG_DIR": str(tmp_path / "log"), "OMP_NUM_THREADS": "1"}
     os.environ.update({k: env[k] for k in ("ROS_MASTER_URI", "ROS_IP", "ROS_HOME", "ROS_LOG_DIR")})
     checkpoint = save_checkpoint(tiny_policy("strnet"), tmp_path / "ckpt")
+    robot_yaml = tmp_path / "robot.yaml"  # the reference file's keys; its velocity topic must be used
+    robot_yaml.write_text("max_v: 0.2\nmax_w: 0.4\nframe_rate: 4\ngraph_rate: 0.3333\nvel_teleop_topic: /cmd_vel_mux/input/teleop\n"
+                          "vel_navi_topic: /robot/navi\nvel_recovery_topic: /cmd_vel_mux/input/recovery\n")
     master = subprocess.Popen(["/usr/bin/python3", "/usr/bin/rosmaster", "--core", "-p", str(port)], env=env,
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
@@ -98,8 +124,8 @@ def test_ros1_node_against_real_master(tmp_path):
         raise
     launcher = f"import sys; sys.path.append({DIST_PACKAGES!r}); from strnet.deploy.ros1_node import main; sys.exit(main())"
     node = subprocess.Popen(
-        [sys.executable, "-c", launcher, str(checkpoint), "--num-samples", "4", "__name:=strnet_under_test",
-         "_image_topic:=/camera/image_raw", "_cmd_vel_topic:=/robot/cmd_vel"],
+        [sys.executable, "-c", launcher, str(checkpoint), "--num-samples", "4", "--robot-config", str(robot_yaml),
+         "__name:=strnet_under_test", "_image_topic:=/camera/image_raw"],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
     )
     received: dict[str, list] = {"waypoint": [], "twist": [], "actions": [], "reached": []}
@@ -109,7 +135,7 @@ def test_ros1_node_against_real_master(tmp_path):
         rospy.Subscriber("/waypoint", Float32MultiArray, lambda m: received["waypoint"].append(list(m.data)))
         rospy.Subscriber("/sampled_actions", Float32MultiArray, lambda m: received["actions"].append(list(m.data)))
         rospy.Subscriber("/topoplan/reached_goal", Bool, lambda m: received["reached"].append(m.data))
-        rospy.Subscriber("/robot/cmd_vel", Twist, lambda m: received["twist"].append((m.linear.x, m.angular.z)))
+        rospy.Subscriber("/robot/navi", Twist, lambda m: received["twist"].append((m.linear.x, m.angular.z)))
         deadline = time.time() + 120
         images = frames(8, seed=3)
         k = 0
@@ -123,11 +149,17 @@ def test_ros1_node_against_real_master(tmp_path):
         assert received["waypoint"], "no /waypoint message within 120 s"
         assert len(received["waypoint"][0]) == 2 and np.isfinite(received["waypoint"][0]).all()
         assert received["actions"] and len(received["actions"][0]) == 1 + 4 * 8 * 2
+        # /sampled_actions in normalised units: the followed waypoint (sample 0, index 2) times max_v / frame_rate.
+        followed = [np.asarray(a[1:]).reshape(4, 8, 2)[0, 2] * 0.05 for a in received["actions"]]
+        assert any(np.allclose(f, received["waypoint"][0], rtol=1e-5, atol=1e-7) for f in followed)
         assert received["reached"] and received["reached"][0] is False  # exploring: never reached
         moving = [(v, w) for v, w in received["twist"] if v != 0 or w != 0]
         assert moving, f"cmd_vel only carried zero commands: {received['twist'][:5]}"
         v, w = moving[0]
-        assert 0 <= v <= 0.2 + 1e-9 and abs(w) <= 0.4 + 1e-9  # robot.yaml defaults: max_v 0.2, max_w 0.4
+        assert 0 <= v <= 0.2 + 1e-9 and abs(w) <= 0.4 + 1e-9  # robot.yaml: max_v 0.2, max_w 0.4
+        # The command is the reference PD law of a published /waypoint (late messages: wait a little).
+        time.sleep(0.5)
+        assert moving[0] in {pd_command(wp, 0.2, 0.4, 0.25) for wp in received["waypoint"]}
     finally:
         rospy.signal_shutdown("test finished")
         for process in (node, master):

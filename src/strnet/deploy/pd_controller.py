@@ -1,8 +1,9 @@
 """The reference PD controller: a velocity command from the followed waypoint (docs/design.md, "Deployment").
 
 As in visualnav-transformer `deployment/src/pd_controller.py`: with DT = 1 / frame_rate,
-v = dx / DT and w = arctan(dy / dx) / DT; a waypoint with dx ~ 0 gives a pure turn
-(v = 0, w = sign(dy) * pi / (2 DT)); a (dx, dy, cos, sin) waypoint at the origin turns to its heading.
+v = dx / DT and w = arctan(dy / dx) / DT; a waypoint with |dx| < 1e-8 gives a pure turn
+(v = 0, w = sign(dy) * pi / (2 DT), so none when dy = 0); a (dx, dy, cos, sin) waypoint at the origin
+turns to its heading, wrapped to [-pi, pi) (pi becomes -pi).
 v is clipped to [0, max_v] and w to [-max_w, max_w]. The loop runs at `pd_rate` (9 Hz) and stops the
 robot when no waypoint newer than `waypoint_timeout` seconds is held, or when the goal is reached
 (the reference then stops publishing; we publish a zero command, which stops any velocity mux too).
@@ -21,28 +22,30 @@ EPS = 1e-8
 
 
 def clip_angle(theta: float) -> float:
-    """Wrap an angle to (-pi, pi]."""
-    theta = math.fmod(theta, 2 * math.pi)
-    if theta <= -math.pi:
-        theta += 2 * math.pi
-    elif theta > math.pi:
-        theta -= 2 * math.pi
-    return theta
+    """Wrap an angle to [-pi, pi) as the reference does: theta mod 2 pi, minus 2 pi unless strictly
+    inside (-pi, pi); a heading of exactly pi becomes -pi."""
+    theta = float(theta) % (2 * np.pi)
+    return theta if -np.pi < theta < np.pi else theta - 2 * np.pi
 
 
 def pd_command(waypoint: Sequence[float], max_v: float, max_w: float, dt: float) -> tuple[float, float]:
-    """(dx, dy) or (dx, dy, cos, sin) in metres, robot frame -> clipped (v m/s, w rad/s)."""
+    """(dx, dy) or (dx, dy, cos, sin) in metres, robot frame -> clipped (v m/s, w rad/s).
+
+    The reference operations in the reference order, with NumPy's arctan and sign, so that the
+    command equals the reference controller's to the last bit: a pure turn when |dx| < EPS is
+    sign(dy) * pi / (2 dt), which is a full turn for any dy != 0 (however tiny) and none for dy = 0.
+    """
     values = [float(v) for v in np.asarray(waypoint, dtype=np.float64).reshape(-1)]
     if len(values) not in (2, 4):
         raise ValueError(f"pd_command: a waypoint has 2 (dx, dy) or 4 (dx, dy, cos, sin) values, got {len(values)}")
     dx, dy = values[0], values[1]
-    if len(values) == 4 and abs(dx) < EPS and abs(dy) < EPS:
-        v, w = 0.0, clip_angle(math.atan2(values[3], values[2])) / dt
-    elif abs(dx) < EPS:
-        v, w = 0.0, math.copysign(1.0, dy) * math.pi / (2 * dt) if abs(dy) >= EPS else 0.0
+    if len(values) == 4 and np.abs(dx) < EPS and np.abs(dy) < EPS:
+        v, w = 0.0, clip_angle(np.arctan2(values[3], values[2])) / dt
+    elif np.abs(dx) < EPS:
+        v, w = 0.0, np.sign(dy) * np.pi / (2 * dt)
     else:
-        v, w = dx / dt, math.atan(dy / dx) / dt
-    return float(np.clip(v, 0.0, max_v)), float(np.clip(w, -max_w, max_w))
+        v, w = dx / dt, np.arctan(dy / dx) / dt
+    return float(np.clip(v, 0, max_v)), float(np.clip(w, -max_w, max_w))
 
 
 class PDController:

@@ -2,10 +2,12 @@
 
 All logic lives in ros_common.NavigationNodeCore (tested without ROS); this module only moves values
 between rospy and the core. Topics are private parameters (`~image_topic`, `~waypoint_topic`,
-`~sampled_actions_topic`, `~reached_goal_topic`, `~cmd_vel_topic`, `~compressed`); defaults follow the
-reference layout. A control timer at the robot's frame_rate steps the Navigator on the newest frame
-and publishes /waypoint, /sampled_actions and /topoplan/reached_goal; a PD timer at pd_rate publishes
-cmd_vel (geometry_msgs/Twist).
+`~sampled_actions_topic`, `~reached_goal_topic`, `~cmd_vel_topic`, `~compressed`); unset, they come
+from `--robot-config` (the velocity topic from its `vel_navi_topic`), else the reference names. A
+control timer at the robot's frame_rate steps the Navigator on the newest frame and publishes
+/waypoint, /sampled_actions and /topoplan/reached_goal; a PD timer at pd_rate publishes the velocity
+(geometry_msgs/Twist), by default on /cmd_vel_mux/input/navi as the reference pd_controller.py does,
+so it replaces both reference nodes (navigate.py and pd_controller.py).
 
 rospy comes from the system (Debian bookworm: python3-rospy, python3-std-msgs, python3-sensor-msgs,
 python3-geometry-msgs, python3-nav-msgs); a virtual environment reaches it through
@@ -17,7 +19,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from strnet.deploy.ros_common import NavigationNodeCore, NodeParams, add_node_arguments, build_navigator, image_payload_to_rgb, sampled_actions_data
+from strnet.deploy.ros_common import NavigationNodeCore, NodeParams, add_node_arguments, build_navigator, image_payload_to_rgb, waypoint_data
 
 
 def _import_rospy():
@@ -72,8 +74,8 @@ class Ros1NavigationNode:
             return
         if decision is None or not decision.ready:
             return
-        self.waypoint_pub.publish(self.Float32MultiArray(data=[float(v) for v in decision.waypoint]))
-        self.actions_pub.publish(self.Float32MultiArray(data=sampled_actions_data(decision)))
+        self.waypoint_pub.publish(self.Float32MultiArray(data=waypoint_data(decision)))
+        self.actions_pub.publish(self.Float32MultiArray(data=self.core.sampled_actions(decision)))
         self.reached_pub.publish(self.Bool(data=bool(decision.reached)))
 
     def _on_pd(self, event) -> None:
@@ -91,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(rospy.myargv(sys.argv)[1:] if argv is None else argv)
     rospy.init_node(args.node_name)
     navigator, _ = build_navigator(args)
-    params = NodeParams.from_lookup(lambda name, default: rospy.get_param("~" + name, default))
+    params = NodeParams.from_lookup(lambda name, default: rospy.get_param("~" + name, default), navigator.config.robot)
     Ros1NavigationNode(NavigationNodeCore(navigator, params))
     rospy.loginfo(f"strnet: {navigator.backend.arch} navigating ({navigator.task}), camera {params.image_topic}")
     rospy.spin()

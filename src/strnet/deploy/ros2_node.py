@@ -2,7 +2,7 @@
 
 The same parameters and topics as the ROS 1 node (ros1_node.py; declared as node parameters:
 image_topic, compressed, waypoint_topic, sampled_actions_topic, reached_goal_topic, cmd_vel_topic,
-path_topic, base_frame), plus a nav_msgs/Path of the followed trajectory on `path_topic` in
+path_topic, base_frame, defaulting to robot.yaml's names and then the reference ones), plus a nav_msgs/Path of the followed trajectory on `path_topic` in
 `base_frame`. All logic is ros_common.NavigationNodeCore, which the test suite exercises; this file
 only converts messages.
 
@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from strnet.deploy.ros_common import NavigationNodeCore, NodeParams, add_node_arguments, build_navigator, image_payload_to_rgb, sampled_actions_data
+from strnet.deploy.ros_common import NavigationNodeCore, NodeParams, add_node_arguments, build_navigator, image_payload_to_rgb, waypoint_data
 
 
 def _import_rclpy():
@@ -31,14 +31,16 @@ def _import_rclpy():
     return rclpy, Node, PoseStamped, Twist, Path, CompressedImage, Image, Bool, Float32MultiArray
 
 
-def make_node(core_factory, node_name: str = "strnet_navigate"):
-    """Build the rclpy node; `core_factory(lookup)` receives the parameter lookup and returns the core."""
+def make_node(core_factory, node_name: str = "strnet_navigate", defaults: NodeParams | None = None):
+    """Build the rclpy node; `core_factory(lookup)` receives the parameter lookup and returns the core.
+    `defaults`: the parameters' values when not set (`NodeParams.defaults(robot)`)."""
+    defaults = defaults or NodeParams()
     rclpy, Node, PoseStamped, Twist, Path, CompressedImage, Image, Bool, Float32MultiArray = _import_rclpy()
 
     class Ros2NavigationNode(Node):
         def __init__(self) -> None:
             super().__init__(node_name)
-            for name, default in zip(NodeParams.names(), NodeParams().__dict__.values()):
+            for name, default in defaults.__dict__.items():
                 self.declare_parameter(name, default)
             self.core: NavigationNodeCore = core_factory(lambda name, default: self.get_parameter(name).value)
             params = self.core.params
@@ -72,8 +74,8 @@ def make_node(core_factory, node_name: str = "strnet_navigate"):
                 return
             if decision is None or not decision.ready:
                 return
-            self.waypoint_pub.publish(Float32MultiArray(data=[float(v) for v in decision.waypoint]))
-            self.actions_pub.publish(Float32MultiArray(data=sampled_actions_data(decision)))
+            self.waypoint_pub.publish(Float32MultiArray(data=waypoint_data(decision)))
+            self.actions_pub.publish(Float32MultiArray(data=self.core.sampled_actions(decision)))
             self.reached_pub.publish(Bool(data=bool(decision.reached)))
             path = Path()
             path.header.frame_id = self.core.params.base_frame
@@ -105,7 +107,9 @@ def main(argv: list[str] | None = None) -> int:
 
     args = parser.parse_args(remove_ros_args(sys.argv)[1:] if argv is None else argv)
     navigator, _ = build_navigator(args)
-    _, node = make_node(lambda lookup: NavigationNodeCore(navigator, NodeParams.from_lookup(lookup)), args.node_name)
+    robot = navigator.config.robot
+    _, node = make_node(lambda lookup: NavigationNodeCore(navigator, NodeParams.from_lookup(lookup, robot)), args.node_name,
+                        NodeParams.defaults(robot))
     try:
         rclpy.spin(node)
     finally:

@@ -2,16 +2,24 @@
 
 It owns the Navigator and the PD controller, decodes image message payloads without ROS or
 `numpy_msg` (which is broken with NumPy >= 2.3), and produces the plain values the adapters put into
-messages, with the reference topic layout (visualnav-transformer `navigate.py`, `pd_controller.py`):
+messages, with the reference topic layout (visualnav-transformer `navigate.py`, `pd_controller.py`,
+`topic_names.py`, `config/robot.yaml`):
 
-  image in          `image_topic` (sensor_msgs/Image, or CompressedImage when `compressed`)
-  /waypoint         std_msgs/Float32MultiArray [dx, dy] metres, robot frame
-  /sampled_actions  std_msgs/Float32MultiArray [0, then the N x L x 2 trajectories flattened] (reference layout)
+  image in          `image_topic` (sensor_msgs/Image, or CompressedImage when `compressed`),
+                    reference /usb_cam/image_raw
+  /waypoint         std_msgs/Float32MultiArray [dx, dy] metres, robot frame (normalised units times
+                    max_v / frame_rate)
+  /sampled_actions  std_msgs/Float32MultiArray [0, then the N x L x 2 trajectories flattened], in
+                    normalised units, as the reference publishes them
   /topoplan/reached_goal  std_msgs/Bool
-  cmd_vel           geometry_msgs/Twist from the PD controller at `pd_rate`, zero when stale or reached
+  velocity          geometry_msgs/Twist from the PD controller at `pd_rate`, zero when stale or
+                    reached, on robot.yaml's `vel_navi_topic` (reference /cmd_vel_mux/input/navi)
   path (ROS 2)      nav_msgs/Path of the followed trajectory in `base_frame`
 
-Every name is a parameter (`NodeParams`); the adapters only move these values in and out of ROS.
+Every name is a `NodeParams` field. Its value comes from the ROS parameter of that name when set,
+else from the robot.yaml key of that name (`vel_navi_topic` for the velocity topic; the other names
+are strnet keys a robot.yaml may add), else the reference name. The adapters only move these values
+in and out of ROS.
 """
 
 from __future__ import annotations
@@ -24,6 +32,7 @@ import numpy as np
 
 from strnet.deploy.navigator import Decision, Navigator
 from strnet.deploy.pd_controller import PDController
+from strnet.deploy.robot_config import RobotConfig
 
 # sensor_msgs/Image encodings we decode: name -> (channels, dtype, channel order)
 _ENCODINGS = {
@@ -45,18 +54,46 @@ class NodeParams:
     waypoint_topic: str = "/waypoint"
     sampled_actions_topic: str = "/sampled_actions"
     reached_goal_topic: str = "/topoplan/reached_goal"
-    cmd_vel_topic: str = "cmd_vel"
+    cmd_vel_topic: str = "/cmd_vel_mux/input/navi"
     path_topic: str = "/strnet/path"
     base_frame: str = "base_link"
+
+    # robot.yaml keys that name a field differently (the reference file's own key for the velocity topic)
+    ROBOT_YAML_KEYS = {"cmd_vel_topic": "vel_navi_topic"}
 
     @classmethod
     def names(cls) -> list[str]:
         return [f.name for f in fields(cls)]
 
     @classmethod
-    def from_lookup(cls, lookup) -> "NodeParams":
-        """Read every field through `lookup(name, default)` (rospy.get_param or rclpy parameters)."""
-        return cls(**{f.name: type(f.default)(lookup(f.name, f.default)) for f in fields(cls)})
+    def defaults(cls, robot: RobotConfig | None = None) -> "NodeParams":
+        """The reference names, replaced by those a robot.yaml gives (`RobotConfig.extra`)."""
+        extra = robot.extra if robot is not None else {}
+        values = {}
+        for f in fields(cls):
+            key = cls.ROBOT_YAML_KEYS.get(f.name, f.name)
+            if key in extra and extra[key] is not None:
+                values[f.name] = _typed(f.name, extra[key], type(f.default), f"robot.yaml key {key!r}")
+        return cls(**values)
+
+    @classmethod
+    def from_lookup(cls, lookup, robot: RobotConfig | None = None) -> "NodeParams":
+        """Every field through `lookup(name, default)` (rospy.get_param or rclpy parameters), the
+        defaults being `defaults(robot)`."""
+        base = cls.defaults(robot)
+        return cls(**{f.name: _typed(f.name, lookup(f.name, getattr(base, f.name)), type(f.default), "ROS parameter") for f in fields(cls)})
+
+
+def _typed(name: str, value: Any, kind: type, where: str) -> Any:
+    if kind is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "false", "1", "0"):
+            return value.lower() in ("true", "1")
+        raise ValueError(f"{where} {name}={value!r}: expected true or false")
+    if not isinstance(value, str) or not value:
+        raise ValueError(f"{where} {name}={value!r}: expected a topic / frame name")
+    return value
 
 
 def image_payload_to_rgb(encoding: str, height: int, width: int, step: int, data: bytes, is_bigendian: bool = False) -> np.ndarray:
@@ -81,9 +118,16 @@ def rgb_to_image_payload(image: np.ndarray) -> dict[str, Any]:
     return {"encoding": "rgb8", "height": image.shape[0], "width": image.shape[1], "step": image.shape[1] * 3, "is_bigendian": 0, "data": image.tobytes()}
 
 
-def sampled_actions_data(decision: Decision) -> list[float]:
-    """The reference /sampled_actions layout: a leading 0, then the trajectories flattened."""
-    return [0.0, *np.asarray(decision.trajectories, dtype=np.float32).reshape(-1).tolist()]
+def sampled_actions_data(decision: Decision, metres_per_unit: float) -> list[float]:
+    """The reference /sampled_actions: a leading 0, then the trajectories (N, L, 2) flattened, in the
+    policy's normalised units (the Decision holds metres: divided by max_v / frame_rate)."""
+    units = np.asarray(decision.trajectories, dtype=np.float64) / float(metres_per_unit)
+    return [0.0, *units.astype(np.float32).reshape(-1).tolist()]
+
+
+def waypoint_data(decision: Decision) -> list[float]:
+    """/waypoint: [dx, dy] metres as float32 values (what a Float32MultiArray carries)."""
+    return [float(v) for v in np.asarray(decision.waypoint, dtype=np.float32)]
 
 
 class NavigationNodeCore:
@@ -91,7 +135,7 @@ class NavigationNodeCore:
 
     def __init__(self, navigator: Navigator, params: NodeParams | None = None) -> None:
         self.navigator = navigator
-        self.params = params or NodeParams()
+        self.params = params or NodeParams.defaults(navigator.config.robot)
         self.controller = PDController(navigator.config.robot)
         self._frame: np.ndarray | bytes | None = None
         self._fresh = False
@@ -109,12 +153,17 @@ class NavigationNodeCore:
         decision = self.navigator.step(self._frame)
         self.last_decision = decision
         if decision.ready:
-            self.controller.update(decision.waypoint, now, decision.reached)
+            # The float32 values that /waypoint carries: the command equals what the reference
+            # pd_controller.py computes from the published message.
+            self.controller.update(waypoint_data(decision), now, decision.reached)
         return decision
 
     def on_pd_tick(self, now: float) -> tuple[float, float]:
-        """At pd_rate: (v, w) for cmd_vel."""
+        """At pd_rate: (v, w) for the velocity topic."""
         return self.controller.tick(now)
+
+    def sampled_actions(self, decision: Decision) -> list[float]:
+        return sampled_actions_data(decision, self.navigator.config.robot.metres_per_unit)
 
 
 def add_node_arguments(parser: argparse.ArgumentParser) -> None:
@@ -122,7 +171,9 @@ def add_node_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("checkpoint", help="reference-layout checkpoint (.pth/.safetensors), or an ONNX folder with --backend onnx")
     parser.add_argument("--config", help="training YAML / config.yaml with image_size etc. (default: config.yaml next to the checkpoint)")
     parser.add_argument("--backend", choices=("torch", "onnx"), default="torch")
-    parser.add_argument("--robot-config", help="reference robot.yaml (max_v, max_w, frame_rate, ...)")
+    parser.add_argument("--robot-config", help="reference robot.yaml (max_v, max_w, frame_rate, vel_navi_topic, ...)")
+    parser.add_argument("--crop", choices=("4:3", "none"), default="4:3",
+                        help="frame preprocessing: 4:3 = the training crop (default); none = resize only, as the reference navigate.py")
     goal = parser.add_mutually_exclusive_group()
     goal.add_argument("--topomap", help="topomap folder to navigate; neither this nor --goal-image: explore")
     goal.add_argument("--goal-image", help="a goal image to navigate to")
@@ -149,7 +200,7 @@ def build_navigator(args: argparse.Namespace):
         backend = TorchBackend(load_policy(args.checkpoint, args.config), device=args.device)
     config = NavigatorConfig.from_robot_yaml(
         args.robot_config, radius=args.radius, close_threshold=args.close_threshold,
-        waypoint_index=args.waypoint, num_samples=args.num_samples,
+        waypoint_index=args.waypoint, num_samples=args.num_samples, crop=getattr(args, "crop", "4:3"),
     )
     goal: Any = None
     if getattr(args, "topomap", None):
