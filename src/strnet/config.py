@@ -43,7 +43,12 @@ class PolicyConfig:
     trunk_norm: str | None = None
 
     def __post_init__(self) -> None:
-        self.image_size = tuple(int(v) for v in self.image_size)  # type: ignore[assignment]
+        try:
+            if isinstance(self.image_size, (str, bytes)):
+                raise TypeError("a string")
+            self.image_size = tuple(int(v) for v in self.image_size)  # type: ignore[assignment]
+        except (TypeError, ValueError):
+            _fail(self, "image_size", self.image_size, "[width, height], two integers of at least 32 pixels")
         if not isinstance(self.context_size, int) or self.context_size < 0:
             _fail(self, "context_size", self.context_size, "an integer >= 0")
         if not isinstance(self.len_traj_pred, int) or self.len_traj_pred < 1:
@@ -270,12 +275,24 @@ def make_policy_config(arch: str, **overrides: Any) -> PolicyConfig:
     return cls(**overrides)
 
 
+def yaml_error_summary(error: Exception) -> str:
+    """One line for a PyYAML error: the problem and where (line and column, 1-based)."""
+    problem = getattr(error, "problem", None) or str(error).splitlines()[0]
+    mark = getattr(error, "problem_mark", None)
+    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    context = getattr(error, "context", None)
+    return f"{problem}{where}" + (f" ({context})" if context else "")
+
+
 def read_yaml(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"config file not found: {path}")
     with path.open() as f:
-        data = yaml.safe_load(f) or {}
+        try:
+            data = yaml.safe_load(f) or {}
+        except yaml.YAMLError as error:
+            raise ValueError(f"{path}: invalid YAML: {yaml_error_summary(error)}") from None
     if not isinstance(data, dict):
         raise ValueError(f"{path}: expected a mapping at the top level, found {type(data).__name__}")
     return data

@@ -3,9 +3,9 @@
 A trajectory is one folder holding `0.jpg ... N-1.jpg` and `traj_data.pkl`, a pickled dict
 `{"position": (N, 2) float metres, "yaw": (N,) float radians}`.
 
-The pickles are read with a restricted unpickler that can only rebuild plain containers and NumPy
-arrays, so loading a downloaded dataset cannot run code, and no trust flag is
-needed. Older GNM releases store object-dtype arrays or `(N, 1)` yaws; both are accepted and
+The pickles are not unpickled: `strnet.data.array_pickle` interprets their opcodes in Python and
+builds only plain containers and NumPy arrays of plain dtypes, so loading a downloaded (or corrupted)
+dataset can neither run code nor crash the process, and no trust flag is needed. Older GNM releases store object-dtype arrays or `(N, 1)` yaws; both are accepted and
 converted to float64.
 
 Writing is atomic: a trajectory is written into a hidden temporary folder next to its destination
@@ -15,7 +15,6 @@ under its final name.
 
 from __future__ import annotations
 
-import importlib
 import io
 import os
 import pickle
@@ -26,34 +25,10 @@ from typing import Iterable
 
 import numpy as np
 
+from strnet.data.array_pickle import load_array_pickle
+
 TRAJ_DATA_FILE = "traj_data.pkl"
 _TEMP_PREFIX = ".tmp-"
-
-# Only these globals may be rebuilt from a traj_data.pkl: NumPy's array and scalar reconstruction.
-_ALLOWED_GLOBALS = {
-    ("numpy", "ndarray"),
-    ("numpy", "dtype"),
-    ("numpy.core.multiarray", "_reconstruct"),
-    ("numpy.core.multiarray", "scalar"),
-    ("numpy._core.multiarray", "_reconstruct"),
-    ("numpy._core.multiarray", "scalar"),
-    ("numpy.core.numeric", "_frombuffer"),
-    ("numpy._core.numeric", "_frombuffer"),
-}
-
-
-class _ArrayUnpickler(pickle.Unpickler):
-    """An unpickler that refuses every global except NumPy array reconstruction."""
-
-    def find_class(self, module: str, name: str):  # noqa: D401 - pickle API
-        if (module, name) not in _ALLOWED_GLOBALS:
-            raise pickle.UnpicklingError(
-                f"refusing to load global {module}.{name}: a traj_data.pkl may only hold NumPy arrays and lists"
-            )
-        if module.startswith("numpy.core") and int(np.__version__.split(".")[0]) >= 2:
-            module = "numpy._core" + module[len("numpy.core") :]
-        return getattr(importlib.import_module(module), name)
-
 
 @dataclass(frozen=True)
 class TrajectoryPoses:
@@ -98,14 +73,15 @@ def parse_poses(raw: object, source: str) -> TrajectoryPoses:
         raise ValueError(f"{source}: expected a dict with keys 'position' and 'yaw', found {type(raw).__name__}")
     missing = [key for key in ("position", "yaw") if key not in raw]
     if missing:
-        raise ValueError(f"{source}: missing key(s) {missing}; found keys {sorted(map(str, raw))}")
+        found = sorted(repr(key)[:40] for key in raw if isinstance(key, (str, bytes, int)))
+        raise ValueError(f"{source}: missing key(s) {missing}; found keys {found}")
     try:
         position = np.asarray(raw["position"], dtype=np.float64)
-    except (TypeError, ValueError) as error:
+    except (TypeError, ValueError, OverflowError) as error:
         raise ValueError(f"{source}: key 'position' is not a numeric (N, 2) array: {error}") from error
     try:
         yaw = np.asarray(raw["yaw"], dtype=np.float64)
-    except (TypeError, ValueError) as error:
+    except (TypeError, ValueError, OverflowError) as error:
         raise ValueError(f"{source}: key 'yaw' is not a numeric (N,) array: {error}") from error
     if position.ndim != 2 or position.shape[1] < 2:
         raise ValueError(f"{source}: key 'position' must have shape (N, 2), found {position.shape}")
@@ -131,11 +107,7 @@ def read_poses(folder: str | os.PathLike) -> TrajectoryPoses:
     path = Path(folder) / TRAJ_DATA_FILE
     if not path.is_file():
         raise FileNotFoundError(f"{path}: missing (a GNM trajectory folder needs {TRAJ_DATA_FILE})")
-    try:
-        with open(path, "rb") as handle:
-            raw = _ArrayUnpickler(handle).load()
-    except (pickle.UnpicklingError, EOFError, AttributeError, ImportError, IndexError, TypeError) as error:
-        raise ValueError(f"{path}: cannot unpickle: {error}") from error
+    raw = load_array_pickle(path.read_bytes(), str(path))
     return parse_poses(raw, str(path))
 
 

@@ -74,10 +74,9 @@ def _is_training_output(path: Path) -> bool:
     if path.is_dir():
         return (path / "checkpoints").is_dir() or (path / "model.safetensors").is_file()
     if path.suffix == ".safetensors" and path.is_file():
-        from safetensors import safe_open
+        from strnet.models.official import read_safetensors
 
-        with safe_open(str(path), framework="pt") as handle:
-            return "policy_config" in (handle.metadata() or {})
+        return "policy_config" in read_safetensors(path, metadata_only=True)[1]
     return False
 
 

@@ -17,10 +17,8 @@ K values than layers), so the keys of a reference YAML can be passed unchanged.
 from __future__ import annotations
 
 import io
-import os
 import pickle
 import re
-import tempfile
 from collections import OrderedDict
 from pathlib import Path
 from typing import Any, Mapping
@@ -29,6 +27,7 @@ import torch
 from torch import nn
 
 from strnet.models.policy import build_policy
+from strnet.outputs import atomic_write_bytes
 
 UNUSED_KEY = re.compile(r"(^|\.)(_fc\.(weight|bias)|sa_layer\..+)$")
 # Our additions to the reference modules (not in the official layout).
@@ -83,6 +82,29 @@ class _TolerantPickleModule:
     __name__ = "strnet_tolerant_pickle"
 
 
+def read_safetensors(path: str | Path, metadata_only: bool = False) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
+    """(tensors, metadata) of a `.safetensors` file; ({}, metadata) with `metadata_only`.
+
+    Raises:
+        FileNotFoundError if it is missing; CheckpointError naming the file if it is truncated or not
+        a safetensors file at all.
+    """
+    from safetensors import safe_open
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: weights file not found")
+    try:
+        with safe_open(str(path), framework="pt") as handle:
+            metadata = dict(handle.metadata() or {})
+            tensors = {} if metadata_only else {key: handle.get_tensor(key) for key in handle.keys()}
+    except OSError:
+        raise
+    except Exception as error:  # safetensors raises SafetensorError on a bad header or a short file
+        raise CheckpointError(f"{path}: not a readable safetensors file (truncated or corrupt?): {error}") from None
+    return tensors, metadata
+
+
 def read_state_dict(source: str | Path | Mapping[str, Any], trust_pickle: bool = False) -> tuple[dict[str, torch.Tensor], str]:
     """A checkpoint file or object -> (flat state dict, description of where it came from)."""
     if isinstance(source, Mapping):
@@ -91,9 +113,7 @@ def read_state_dict(source: str | Path | Mapping[str, Any], trust_pickle: bool =
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
     if path.suffix == ".safetensors":
-        from safetensors.torch import load_file
-
-        return dict(load_file(str(path))), str(path)
+        return read_safetensors(path)[0], str(path)
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as error:
@@ -340,18 +360,3 @@ def save_official(policy: nn.Module, path: str | Path) -> Path:
     torch.save(official_state_dict(policy), buffer)
     atomic_write_bytes(path, buffer.getvalue())
     return path
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write to a temporary file in the same folder, fsync, then rename over `path`."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise

@@ -28,6 +28,8 @@ def register(subparsers) -> None:
     g.add_argument("--excursion-prob", type=float, default=0.02, help="per-step chance of a deliberate excursion")
     g.add_argument("--workers", type=int, default=1, help="processes (one MiniWorld renderer each)")
     g.add_argument("--no-progress", action="store_true")
+    g.add_argument("--overwrite", action="store_true",
+                   help="write into an existing non-empty dataset folder OUT/NAME, replacing its trajectories")
     g.set_defaults(func=run_generate)
 
     t = sub.add_parser("topomap", help="write the topological maps of evaluation episodes",
@@ -41,6 +43,10 @@ def register(subparsers) -> None:
 
 
 def run_generate(args) -> int:
+    from strnet.outputs import refuse_existing
+
+    # A second run into the same dataset would mix two datasets' trajectories: refuse before rendering.
+    refuse_existing(args.out / args.name, args.overwrite, "pass --overwrite to replace its trajectories")
     from strnet.sim.datagen import GenerateConfig, generate_dataset
     from strnet.sim.expert import NoiseConfig
 

@@ -88,16 +88,22 @@ def save_checkpoint(
         shutil.rmtree(stale, ignore_errors=True)
     final = root / checkpoint_name(step)
     temp = root / f"{TEMP_PREFIX}{final.name}-{os.getpid()}"
-    temp.mkdir()
     metadata = {"format": FORMAT, "step": str(step), "arch": str(policy_config["arch"]), "policy_config": json.dumps(dict(policy_config))}
-    _write(temp / CONFIG_FILE, config_yaml.encode())
-    _write(temp / MODEL_FILE, _safetensors_bytes(model_weights, {**metadata, "weights": "model"}))
-    if ema_weights is not None:
-        _write(temp / EMA_FILE, _safetensors_bytes(ema_weights, {**metadata, "weights": "ema"}))
     buffer = io.BytesIO()
     torch.save({"format": FORMAT, **trainer_state}, buffer)
-    _write(temp / STATE_FILE, buffer.getvalue())
-    _fsync_dir(temp)
+    try:
+        temp.mkdir()
+        _write(temp / CONFIG_FILE, config_yaml.encode())
+        _write(temp / MODEL_FILE, _safetensors_bytes(model_weights, {**metadata, "weights": "model"}))
+        if ema_weights is not None:
+            _write(temp / EMA_FILE, _safetensors_bytes(ema_weights, {**metadata, "weights": "ema"}))
+        _write(temp / STATE_FILE, buffer.getvalue())
+        _fsync_dir(temp)
+    except OSError as error:  # a full disk names no file: name the checkpoint, and leave no partial copy
+        from strnet.outputs import name_os_error
+
+        shutil.rmtree(temp, ignore_errors=True)
+        raise name_os_error(error, final, replace=True) from error
     if final.exists():
         # The same step saved again (a resumed run that stopped at its checkpoint): swap the folders.
         old = root / f"{TEMP_PREFIX}old-{final.name}-{os.getpid()}"
@@ -135,16 +141,43 @@ def resolve_checkpoint(path: str | Path) -> Path:
 
 
 def read_weights(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
-    """(state dict, metadata) of a safetensors file."""
-    from safetensors import safe_open
-    from safetensors.torch import load_file
+    """(state dict, metadata) of a safetensors file; a truncated or corrupt file is a ValueError naming it."""
+    from strnet.models.official import read_safetensors
 
     path = Path(path)
     if not path.is_file():
         raise CheckpointNotFound(f"{path}: weights file not found")
-    with safe_open(str(path), framework="pt") as handle:
-        metadata = dict(handle.metadata() or {})
-    return dict(load_file(str(path))), metadata
+    return read_safetensors(path)
+
+
+def read_trainer_state(path: Path) -> dict[str, Any]:
+    """The trainer state (tensors and plain values only: `torch.load(weights_only=True)`).
+
+    Raises:
+        CheckpointNotFound if it is missing; ValueError naming the file if it holds other pickled
+        objects (refused: unpickling them could run code) or is truncated or corrupt.
+    """
+    import pickle
+
+    if not path.is_file():
+        raise CheckpointNotFound(f"{path}: missing (a checkpoint folder needs {STATE_FILE})")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as error:
+        if "Weights only load failed" in str(error):
+            first = next((line.strip() for line in str(error).splitlines() if "Unsupported" in line or "global" in line.lower()), "")
+            raise ValueError(
+                f"{path}: refused: it holds pickled Python objects, not only tensors and plain values, so it was not "
+                f"written by strnet train (or was altered); loading it could run code. {first}".rstrip()
+            ) from None
+        raise ValueError(f"{path}: not a readable trainer state (truncated or corrupt?): {error}") from None
+    except OSError:
+        raise
+    except Exception as error:  # torch raises many types on garbage; all mean a damaged file
+        raise ValueError(f"{path}: not a readable trainer state (truncated or corrupt?): {type(error).__name__}: {error}") from None
+    if not isinstance(state, dict):
+        raise ValueError(f"{path}: expected a dict of trainer state, found {type(state).__name__}")
+    return state
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
@@ -156,7 +189,7 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     folder = resolve_checkpoint(path)
     model, metadata = read_weights(folder / MODEL_FILE)
     ema = read_weights(folder / EMA_FILE)[0] if (folder / EMA_FILE).is_file() else None
-    state = torch.load(folder / STATE_FILE, map_location="cpu", weights_only=True)
+    state = read_trainer_state(folder / STATE_FILE)
     if state.get("format") != FORMAT or str(state.get("step")) != metadata.get("step"):
         raise ValueError(
             f"{folder}: {STATE_FILE} (step {state.get('step')}, format {state.get('format')}) does not belong to "

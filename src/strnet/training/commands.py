@@ -36,14 +36,28 @@ def _train(args: argparse.Namespace) -> int:
             raise ValueError("give a config with -c CONFIG.yaml, or --resume RUN_DIR")
         config = load_run_config(args.config, args.overrides)
         run_dir, resume = args.run_dir, False
-    out = train(config, run_dir=run_dir, resume=resume, device=args.device, stop_after=args.stop_after)
+    if resume and args.overwrite:
+        raise ValueError("--overwrite starts a run afresh; it does not go with --resume")
+    out = train(config, run_dir=run_dir, resume=resume, device=args.device, stop_after=args.stop_after, overwrite=args.overwrite)
     print(out)
     return 0
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number of steps >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a number of steps >= 1, got {text}")
+    return value
+
+
 def _export(args: argparse.Namespace) -> int:
+    from strnet.outputs import refuse_existing
     from strnet.training.export import export_official
 
+    refuse_existing(args.out, args.overwrite)
     path, info = export_official(args.run, args.out, ema=not args.live)
     print(f"wrote {path} ({info['weights']} weights of step {info['step']} from {info['source']})")
     return 0
@@ -59,7 +73,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--run-dir", type=Path, default=None, help="run folder (default runs/<run_name>-<time>)")
     train.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run exactly from its latest checkpoint")
     train.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
-    train.add_argument("--stop-after", type=int, default=None, metavar="STEPS",
+    train.add_argument("--overwrite", action="store_true", help="discard what --run-dir holds (a fresh run refuses a non-empty folder)")
+    train.add_argument("--stop-after", type=_positive_int, default=None, metavar="STEPS",
                        help="end this invocation after STEPS steps with a checkpoint (the schedule stays that of the whole run)")
     train.set_defaults(func=_train)
 
@@ -69,4 +84,5 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     export.add_argument("run", help="run folder, checkpoint folder or .safetensors file")
     export.add_argument("out", help="output .pth")
     export.add_argument("--live", action="store_true", help="export the live weights instead of the EMA")
+    export.add_argument("--overwrite", action="store_true", help="replace an existing OUT.pth")
     export.set_defaults(func=_export)

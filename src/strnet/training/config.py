@@ -272,7 +272,15 @@ def parse_overrides(items: Sequence[str]) -> list[tuple[list[str], Any]]:
         key, sep, value = item.partition("=")
         if not sep or not key:
             raise ValueError(f"override {item!r} is not of the form key=value (nested keys with dots: datasets.recon.train=...)")
-        parsed.append((key.split("."), yaml.safe_load(value) if value != "" else None))
+        try:
+            parsed.append((key.split("."), yaml.safe_load(value) if value != "" else None))
+        except yaml.YAMLError as error:
+            from strnet.config import yaml_error_summary
+
+            raise ValueError(
+                f"override {item!r}: the value {value!r} is not valid YAML ({yaml_error_summary(error)}); "
+                "expected a complete YAML value, e.g. key=[1,2] or key=3e-4"
+            ) from None
     return parsed
 
 

@@ -14,7 +14,7 @@ import io
 from pathlib import Path
 from typing import Any, Mapping
 
-from strnet.models.official import atomic_write_bytes
+from strnet.outputs import atomic_write_bytes, name_os_error
 
 CSV_FILE = "metrics.csv"
 CSV_HEADER = ["step", "epoch", "split", "metric", "value"]
@@ -70,7 +70,8 @@ class RunLogger:
         if tensorboard:
             from torch.utils.tensorboard import SummaryWriter
 
-            self._tb = SummaryWriter(log_dir=str(run_dir / "tensorboard"), purge_step=resume_step)
+            purge = None if resume_step is None else max(resume_step, 0)
+            self._tb = SummaryWriter(log_dir=str(run_dir / "tensorboard"), purge_step=purge)
         if wandb_config is not None:
             try:
                 import wandb
@@ -84,11 +85,15 @@ class RunLogger:
     def scalars(self, step: int, epoch: int, split: str, values: Mapping[str, float]) -> None:
         if not self.enabled:
             return
-        for name, value in values.items():
-            self._csv.writerow([step, epoch, split, name, f"{float(value):.9g}"])
-            if self._tb is not None:
+        try:
+            for name, value in values.items():
+                self._csv.writerow([step, epoch, split, name, f"{float(value):.9g}"])
+            self._csv_handle.flush()
+        except OSError as error:  # a full disk names no file
+            raise name_os_error(error, self.run_dir / CSV_FILE) from error
+        if self._tb is not None:
+            for name, value in values.items():
                 self._tb.add_scalar(f"{split}/{name}", float(value), step)
-        self._csv_handle.flush()
         if self._wandb is not None:
             self._wandb.log({f"{split}/{k}": float(v) for k, v in values.items()}, step=step)
 

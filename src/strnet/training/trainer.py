@@ -31,7 +31,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Subset
 
 from strnet.evaluation.offline import batch_to_device, evaluate
-from strnet.models.official import atomic_write_bytes
+from strnet.outputs import atomic_write_bytes, staged_dir
 from strnet.models.policy import build_policy_from_config
 from strnet.training import checkpoint as ckpt
 from strnet.training import distributed
@@ -138,22 +138,56 @@ def train(
     resume: bool = False,
     device: str | None = None,
     stop_after: int | None = None,
+    overwrite: bool = False,
 ) -> Path:
     """Train (or, with `resume`, continue) a run; returns the run folder.
 
     `stop_after=N` ends this invocation after N steps with a checkpoint, leaving the run (and its
     schedule) as planned, e.g. to fit a time-limited job; continue it with `resume=True`.
+    A fresh run refuses a `run_dir` that is not empty unless `overwrite` (which discards it); its
+    folder is set up as a temporary sibling and renamed into place. `resume=True` on a run that has
+    no checkpoint yet starts it again from step 0 and drops what it had logged.
     """
+    if stop_after is not None and (not isinstance(stop_after, int) or stop_after < 1):
+        raise ValueError(f"stop_after={stop_after!r} is invalid; expected a number of steps >= 1")
     ctx = distributed.setup(device)
     threads = torch.get_num_threads()  # the fast step may change them (cpu_threads)
     try:
-        return _train(config, run_dir, resume, ctx, stop_after)
+        return _train(config, run_dir, resume, ctx, stop_after, overwrite)
     finally:
         torch.set_num_threads(threads)
         distributed.teardown(ctx)
 
 
-def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: distributed.DistContext, stop_after: int | None) -> Path:
+def _prepare_run_dir(run_dir: Path, config: RunConfig, resume: bool, overwrite: bool, ctx: distributed.DistContext) -> bool:
+    """Set up the run folder (rank 0 decides, every rank gets its answer); -> whether to load a checkpoint."""
+    problem, has_checkpoint = None, False
+    if ctx.is_main:
+        try:
+            has_checkpoint = bool(ckpt.list_checkpoints(run_dir))
+            if resume:
+                if not (run_dir / ckpt.CONFIG_FILE).is_file():
+                    raise FileNotFoundError(f"{run_dir}: no {ckpt.CONFIG_FILE}; --resume needs a run folder written by strnet train")
+            else:
+                hint = f"continue it with --resume {run_dir}, pass --overwrite to discard it"
+                with staged_dir(run_dir, overwrite=overwrite, hint=hint) as temp:
+                    atomic_write_bytes(temp / ckpt.CONFIG_FILE, config.to_yaml().encode())
+                has_checkpoint = False
+        except Exception as error:  # noqa: BLE001 - re-raised below on rank 0, reported on the others
+            if not ctx.enabled:
+                raise
+            problem = f"{type(error).__name__}: {error}"
+            ctx.broadcast_object((problem, False))
+            raise
+    if ctx.enabled:
+        problem, has_checkpoint = ctx.broadcast_object((problem, has_checkpoint))
+        if problem is not None:
+            raise RuntimeError(f"rank 0 could not set up {run_dir}: {problem}")
+    return has_checkpoint
+
+
+def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: distributed.DistContext, stop_after: int | None,
+           overwrite: bool = False) -> Path:
     from tqdm import tqdm
 
     from strnet.data.dataset import build_datasets
@@ -170,12 +204,11 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
 
     # ---- run folder (rank 0 decides, everyone agrees)
     run_dir = Path(ctx.broadcast_object(str(run_dir if run_dir is not None else default_run_dir(config))))
-    if not resume and ckpt.list_checkpoints(run_dir):
-        raise ValueError(f"{run_dir} already holds checkpoints; continue it with --resume {run_dir} or pick another --run-dir")
-    if ctx.is_main:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        if not resume:
-            atomic_write_bytes(run_dir / ckpt.CONFIG_FILE, config.to_yaml().encode())
+    has_checkpoint = _prepare_run_dir(run_dir, config, resume, overwrite, ctx)
+    restart = resume and not has_checkpoint
+    if restart:
+        say(f"note: {run_dir} has no checkpoint yet; starting it again from step 0 (its earlier metrics are dropped)")
+        resume = False
     for key, reason in config.ignored_keys().items():
         say(f"note: config key {key!r} is not used ({reason})")
     dtype = autocast_dtype(tc.precision, device)
@@ -257,7 +290,8 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
 
     stop_step = total_steps if stop_after is None else min(total_steps, step + stop_after)
     logger = RunLogger(
-        run_dir, ctx.is_main, resume_step=step if resume else None, tensorboard=tc.use_tensorboard,
+        # A restarted run drops every row it had logged (-1), step 0's validation included.
+        run_dir, ctx.is_main, resume_step=step if resume else -1 if restart else None, tensorboard=tc.use_tensorboard,
         wandb_config={"project_name": tc.project_name, "run_name": tc.run_name, "config": config.raw, "run_id": run_dir.name}
         if tc.use_wandb else None,
     )
