@@ -29,7 +29,8 @@ def test_models_table_prints_timing(capsys):
 def test_models_selftest_checks_every_shipped_fixture(capsys):
     assert main(["models", "--selftest"]) == 0
     out = capsys.readouterr().out
-    for name in ("strnet_default", "strnet_trace", "nomad_default", "nomad_trace", "vint_default"):
+    for name in ("strnet_default", "strnet_trace", "nomad_default", "nomad_trace", "vint_default",
+                 "navibridger_gaussian_default", "navibridger_handcraft_default", "navibridger_cvae_default"):
         assert f"{name}: ok" in out
     assert "All outputs match." in out
 

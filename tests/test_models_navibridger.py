@@ -123,3 +123,12 @@ def test_handcraft_prior_without_numpy_generator_is_seeded_from_torch():
     c = policy.prior.from_states(probs, coords, torch.Generator().manual_seed(3), np.random.RandomState(0))
     torch.testing.assert_close(a, b, atol=0, rtol=0)
     assert a.shape == (4, 8, 2) and not torch.equal(a, c)
+
+
+def test_parameter_counts_equal_the_reference():
+    from strnet.models.commands import parameter_counts
+
+    counts = parameter_counts(strnet.build_policy("navibridger"))
+    # The reference at the default config: 19,067,520 in the file, 15,715,760 used; states head 17,845.
+    assert (counts["reference"], counts["total"], counts["states_head"]) == (19_067_520, 15_715_760, 17_845)
+    assert counts["prior_network"] == 0

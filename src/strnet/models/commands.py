@@ -19,6 +19,9 @@ VARIANTS = [
     ("nomad", "nomad", {}),
     ("nomad, no history", "nomad", {"context_size": 0}),
     ("vint", "vint", {}),
+    ("navibridger", "navibridger", {}),
+    ("navibridger, handcraft prior", "navibridger", {"prior_policy": "handcraft"}),
+    ("navibridger, cvae prior", "navibridger", {"prior_policy": "cvae"}),
 ]
 
 
@@ -41,6 +44,10 @@ def parameter_counts(policy) -> dict[str, int]:
             "distance_head": count(policy.dist_pred_net),
         }
     parts["extension"] = extension
+    # NaviBridger: the states head (in the policy file) and a prior network of its own (a second file).
+    parts["states_head"] = count(policy.states_pred_net) if hasattr(policy, "states_pred_net") else 0
+    prior = getattr(getattr(policy, "prior", None), "module", None)
+    parts["prior_network"] = count(prior) if prior is not None else 0
     parts["total"] = count(policy) - extension
     buffers = {k for k, _ in policy.named_buffers()}
     unused = sum(v.numel() for k, v in official_state_dict(policy).items() if UNUSED_KEY.search(k) and k not in buffers)
@@ -63,7 +70,9 @@ def time_control_step(policy, repeats: int, num_samples: int = 8) -> float:
             start = time.perf_counter()
             cond = policy.encode(obs, goal)
             policy.predict_distance(cond)
-            policy.sample_from_cond(cond, num_samples, generator)
+            # A prior that samples from the frames themselves (NaviBridger's cVAE) gets them.
+            frames = {"obs_img": obs} if getattr(getattr(policy, "prior", None), "needs_observations", False) else {}
+            policy.sample_from_cond(cond, num_samples, generator, **frames)
             times.append(time.perf_counter() - start)
     return sorted(times[1:])[len(times[1:]) // 2]
 
@@ -84,13 +93,15 @@ def models_table(repeats: int = 5) -> list[dict]:
 
 
 def format_table(rows: list[dict]) -> str:
-    header = "| policy | encoder | action head (UNet / MLP) | distance head | total | reference file | control step (ms) |"
-    lines = [header, "|" + "---|" * 7]
+    header = ("| policy | encoder | action head (UNet / MLP) | distance head | total | reference file | control step (ms) "
+              "| states head; prior network |")
+    lines = [header, "|" + "---|" * 8]
     for r in rows:
         step = f"{r['step_ms']:.1f}" if r["step_ms"] is not None else "-"
+        extra = f"{r['states_head']:,}; {r['prior_network']:,}" if r["states_head"] else "-"
         lines.append(
             f"| {r['policy']} | {r['encoder']:,} | {r['action_head']:,} | {r['distance_head']:,} | "
-            f"{r['total']:,} | {r['reference']:,} | {step} |"
+            f"{r['total']:,} | {r['reference']:,} | {step} | {extra} |"
         )
     return "\n".join(lines)
 
@@ -127,7 +138,8 @@ def run(args: argparse.Namespace) -> int:
     print(format_table(rows))
     print(
         f"\nParameters are trainable weights; 'reference file' adds the tensors the official checkpoints carry "
-        f"but never use (EfficientNet _fc, NoMaD/ViNT sa_layer). STRNet's goal null token (our goal-masking "
+        f"but never use (EfficientNet _fc, NoMaD/ViNT/NaviBridger sa_layer); NaviBridger's total includes its states "
+        f"head, and the cVAE prior is a network and file of its own, not counted in the total. STRNet's goal null token (our goal-masking "
         f"extension, {rows[0]['extension']} parameters) is not counted. Control step: encode the context and "
         f"goal, predict the distance and sample 8 trajectories ({VARIANTS[0][1]} 96x96, ViNT 85x64), batch 1, "
         f"median of {args.repeats} on {torch.get_num_threads()} CPU thread(s)."
