@@ -139,5 +139,9 @@ def staged_dir(final: str | os.PathLike, overwrite: bool = False, hint: str = "p
     except BaseException as error:
         shutil.rmtree(temp, ignore_errors=True)
         if isinstance(error, OSError):
+            # Name the output the user asked for, not our temporary sibling.
+            where = Path(error.filename) if error.filename is not None else None
+            if where is not None and where.is_relative_to(temp):
+                raise name_os_error(error, final / where.relative_to(temp), replace=True) from error
             raise name_os_error(error, final) from error
         raise

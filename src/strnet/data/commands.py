@@ -13,26 +13,9 @@ skipped (each skip is printed with its reason), and 2 on a usage or input error.
 from __future__ import annotations
 
 import argparse
-import functools
 import sys
 
 
-def _os_errors_as_messages(command):
-    """Let the CLI print OSErrors (permissions, full disk, existing paths) as one line, not a traceback."""
-
-    @functools.wraps(command)
-    def wrapper(args: argparse.Namespace) -> int:
-        try:
-            return command(args)
-        except FileNotFoundError:
-            raise  # already shown as a message by strnet.cli
-        except OSError as error:
-            raise RuntimeError(str(error)) from error
-
-    return wrapper
-
-
-@_os_errors_as_messages
 def _convert_recon(args: argparse.Namespace) -> int:
     from strnet.data.recon import convert_recon
 
@@ -41,7 +24,6 @@ def _convert_recon(args: argparse.Namespace) -> int:
     return 1 if report.skipped else 0
 
 
-@_os_errors_as_messages
 def _convert_bag(args: argparse.Namespace) -> int:
     from strnet.data.rosbag import convert_bags
 
@@ -64,7 +46,6 @@ def _convert_bag(args: argparse.Namespace) -> int:
     return 1 if report.skipped else 0
 
 
-@_os_errors_as_messages
 def _split(args: argparse.Namespace) -> int:
     from strnet.data.splits import TRAJ_NAMES_FILE, read_split, write_split
 
@@ -76,7 +57,6 @@ def _split(args: argparse.Namespace) -> int:
     return 0
 
 
-@_os_errors_as_messages
 def _check(args: argparse.Namespace) -> int:
     from strnet.data.check import check_dataset
 
@@ -98,7 +78,6 @@ def _check(args: argparse.Namespace) -> int:
     return 1 if errors else 0
 
 
-@_os_errors_as_messages
 def _show(args: argparse.Namespace) -> int:
     from strnet.data.config import metric_waypoint_spacing
     from strnet.data.show import render_sample
