@@ -339,3 +339,30 @@ def test_health_answers_within_100_ms_under_load():
             heartbeat.kill()
         httpd.shutdown()
         httpd.server_close()
+
+
+def test_strnet_serve_cli_defaults_are_navdp(tmp_path):
+    """`strnet serve CKPT` (the real CLI) starts with NavDP's defaults and a flag changes them."""
+    import os
+    import subprocess
+    import sys
+
+    from test_deploy_support import save_checkpoint
+
+    checkpoint = save_checkpoint(tiny_policy("nomad"), tmp_path / "ckpt")
+    robot = tmp_path / "robot.yaml"
+    robot.write_text("max_v: 0.2\nmax_w: 0.4\nframe_rate: 4\n")
+    for extra, expected in (([], (0.8 / 3, "none", 16, "bgr", 7.0)), (["--robot-config", str(robot), "--crop", "4:3", "--stop-distance", "client",
+                                                                     "--num-samples", "2", "--channel-order", "rgb"], (0.05, "4:3", 2, "rgb", "client"))):
+        process = subprocess.Popen([sys.executable, "-m", "strnet.cli", "serve", str(checkpoint), "--port", "0", *extra],
+                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+        try:
+            line = process.stdout.readline()
+            assert "strnet serve: nomad" in line, line + process.stdout.read()
+            url = line.split(" on ", 1)[1].split(";", 1)[0]
+            options = _get(url + "/health")["options"]
+            got = (options["metres_per_unit"], options["crop"], options["num_samples"], options["channel_order"], options["stop_distance"])
+            assert got[0] == pytest.approx(expected[0]) and got[1:] == expected[1:]
+        finally:
+            process.terminate()
+            process.wait(timeout=30)
