@@ -132,3 +132,17 @@ def test_parameter_counts_equal_the_reference():
     # The reference at the default config: 19,067,520 in the file, 15,715,760 used; states head 17,845.
     assert (counts["reference"], counts["total"], counts["states_head"]) == (19_067_520, 15_715_760, 17_845)
     assert counts["prior_network"] == 0
+
+
+def test_sigma_zero_is_finite_with_denormals_flushed():
+    """The trainer flushes denormals on CPU; sigma = 0 (drawn in training, weight 0) must stay finite."""
+    policy = strnet.build_policy("navibridger", image_size=[48, 40]).eval()
+    torch.set_flush_denormal(True)
+    try:
+        time = nb.network_time(torch.tensor([0.0, 1.0]))
+        terms = policy.bridge_losses(torch.zeros(2, 8, 2), torch.tensor([0.0, 3.0]), torch.randn(2, 8, 2), torch.randn(2, 8, 2),
+                                     torch.randn(2, 256))
+    finally:
+        torch.set_flush_denormal(False)
+    torch.testing.assert_close(time, torch.tensor([-25333.256, 0.0]))
+    assert all(torch.isfinite(v).all() for v in terms.values()) and float(terms["mse"][0]) == 0.0

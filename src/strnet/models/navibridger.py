@@ -39,6 +39,9 @@ from strnet.registry import Registry
 TRAIN_SIGMA_COUNT = 10
 SCHEDULE_OFFSET = 1e-4  # the schedule starts at sigma_max - 1e-4, the drift uses sigma_max itself
 LOG_OFFSET = 1e-44  # c_noise = 250 ln(sigma + 1e-44); float32 turns it into the denormal 9.8e-45
+# c_noise at sigma = 0 as the reference computes it in float32, 250 ln(9.809e-45). With denormals flushed
+# to zero (the trainer's CPU setting) the sum would be 0 and its log -inf, and 0 * F(-inf) is NaN.
+ZERO_SIGMA_TIME = -25333.256
 
 PRIORS: Registry[Callable[[NaviBridgerConfig], "Prior"]] = Registry("NaviBridger prior (prior_policy)")
 
@@ -78,7 +81,8 @@ def bridge_scalings(sigma: torch.Tensor, sigma_max: float, sigma_data: float) ->
 
 def network_time(sigma: torch.Tensor) -> torch.Tensor:
     """The UNet's time input c_noise(sigma) = 250 ln(sigma + 1e-44): not an integer, negative below 1."""
-    return 250.0 * torch.log(sigma + LOG_OFFSET)
+    time = 250.0 * torch.log(sigma + LOG_OFFSET)
+    return torch.where(sigma > 0, time, torch.full_like(time, ZERO_SIGMA_TIME))
 
 
 def bridge_sample(x0: torch.Tensor, x_T: torch.Tensor, sigma: torch.Tensor, noise: torch.Tensor, sigma_max: float) -> torch.Tensor:
