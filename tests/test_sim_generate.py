@@ -51,3 +51,24 @@ def test_topomap_command(tmp_path):
     images, poses, meta = read_topomap(tmp_path / "basic_outdoor_000")
     assert len(images) == len(poses) >= 3 and images[0].shape == (32, 32, 3)
     np.testing.assert_allclose(poses[-1], meta["goal"], atol=1e-6)
+
+
+def test_generate_branches_share_start_and_differ_in_goal(tmp_path):
+    out = tmp_path / "data"
+    rc = main(["sim", "generate", "--out", str(out), "--scenes", "1", "--trajs-per-scene", "3", "--branches", "3",
+               "--min-length", "3", "--max-length", "8", "--image-size", "32", "32", "--excursion-prob", "0", "--no-progress"])
+    assert rc == 0
+    folders = sorted((out / "strnet_sim").glob("indoor_*"))
+    assert len(folders) >= 2
+    runs = [pickle.loads((f / "traj_data.pkl").read_bytes()) for f in folders]
+    for run in runs[1:]:
+        np.testing.assert_array_equal(run["position"][0], runs[0]["position"][0])
+        assert run["yaw"][0] == runs[0]["yaw"][0]
+    ends = np.stack([run["position"][-1] for run in runs])
+    assert np.linalg.norm(ends[1:] - ends[0], axis=1).min() > 0.5  # different goals
+    assert not list((out / "strnet_sim").glob(".*.partial"))  # every trajectory renamed into place
+
+
+def test_generate_rejects_more_branches_than_routes(tmp_path):
+    with pytest.raises(ValueError, match="branches"):
+        GenerateConfig(out=str(tmp_path), scenes=1, trajs_per_scene=2, branches=3)

@@ -2,19 +2,24 @@
 
 For each scene seed (in `strnet.sim.seeds.DATA_SEEDS`, never an evaluation scene) the expert drives
 `trajs_per_scene` routes with command noise and occasional excursions followed by replanned
-recoveries, recording one frame per control step. Output layout:
+recoveries, recording one frame per control step. With `branches` > 1, that many consecutive routes
+share one start pose and go to different goals, so that the same first observations come with
+different actions and only the goal tells them apart. Output layout:
 
     OUT/<name>/<traj>/0.jpg ... N-1.jpg, traj_data.pkl   {"position": (N, 2) m, "yaw": (N,) rad}
     OUT/splits/<name>/{train,test}/traj_names.txt
     OUT/data_config.yaml      <name>: {metric_waypoint_spacing: mean distance between consecutive frames}
     OUT/<name>/sim_dataset.yaml   how the data was made (families, seeds, robot, image size, counts)
 
-A trajectory ends at the goal, at its first collision (frames before it are kept) or when stuck.
+A trajectory ends at the goal, at its first collision (frames before it are kept) or when stuck. Each
+trajectory is written into a hidden temporary folder (`.<traj>.partial`) and renamed into place when
+complete, so an interrupted run never leaves a partial trajectory under its final name.
 """
 
 from __future__ import annotations
 
 import pickle
+import shutil
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -34,6 +39,7 @@ class GenerateConfig:
     families: tuple[str, ...] = ("indoor", "outdoor")
     seed_start: int = 0
     trajs_per_scene: int = 2
+    branches: int = 1
     min_length: float = 4.0
     max_length: float = 20.0
     image_size: tuple[int, int] = (96, 96)
@@ -47,6 +53,9 @@ class GenerateConfig:
 
         if self.scenes < 1 or self.trajs_per_scene < 1:
             raise ValueError(f"generate needs scenes >= 1 and trajs_per_scene >= 1, got {self.scenes}, {self.trajs_per_scene}")
+        if not 1 <= self.branches <= self.trajs_per_scene:
+            raise ValueError(f"generate needs 1 <= branches <= trajs_per_scene, got branches={self.branches}, "
+                             f"trajs_per_scene={self.trajs_per_scene}")
         for family in self.families:
             SCENE_FAMILIES.get(family)
         check_data_seed(self.seed_start)
@@ -67,7 +76,7 @@ def _run_scenes(config: GenerateConfig, scene_indices: list[int]) -> list[dict]:
 
     from strnet.sim.env import NavSim, SimConfig
     from strnet.sim.expert import ExpertDriver
-    from strnet.sim.routes import sample_route
+    from strnet.sim.routes import sample_route, sample_route_from
     from strnet.sim.scenes import build_scene
 
     sim = NavSim(SimConfig(image_size=tuple(config.image_size)), render=True)
@@ -80,8 +89,13 @@ def _run_scenes(config: GenerateConfig, scene_indices: list[int]) -> list[dict]:
         layout = build_scene(family, seed)
         sim.load(layout)
         rng = np.random.default_rng([seed, 3])
+        start = None
         for k in range(config.trajs_per_scene):
-            route = sample_route(sim.grid, rng, config.min_length, config.max_length, yaw_jitter=1.0)
+            if k % config.branches == 0 or start is None:
+                route = sample_route(sim.grid, rng, config.min_length, config.max_length, yaw_jitter=1.0)
+                start = None if route is None else route.start
+            else:
+                route = sample_route_from(sim.grid, rng, start, config.min_length, config.max_length)
             if route is None:
                 continue
             frames = [sim.reset(route.start)]
@@ -106,13 +120,18 @@ def _run_scenes(config: GenerateConfig, scene_indices: list[int]) -> list[dict]:
             if len(frames) < config.min_frames:
                 continue
             traj = f"{family}_{seed:06d}_{k}"
-            folder = root / traj
-            folder.mkdir(parents=True, exist_ok=True)
+            partial = root / f".{traj}.partial"
+            if partial.exists():
+                shutil.rmtree(partial)
+            partial.mkdir(parents=True)
             for j, frame in enumerate(frames):
-                Image.fromarray(frame).save(folder / f"{j}.jpg", quality=95)
+                Image.fromarray(frame).save(partial / f"{j}.jpg", quality=95)
             poses = np.stack(poses)
-            with open(folder / "traj_data.pkl", "wb") as f:
+            with open(partial / "traj_data.pkl", "wb") as f:
                 pickle.dump({"position": poses[:, :2].astype(np.float64), "yaw": poses[:, 2].astype(np.float64)}, f)
+            if (root / traj).exists():  # an earlier dataset's trajectory, replaced as a whole
+                shutil.rmtree(root / traj)
+            partial.rename(root / traj)
             steps = np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1)
             results.append({"traj": traj, "frames": len(frames), "distance_sum": float(steps.sum()),
                             "intervals": len(steps), "outcome": outcome, "excursions": driver.excursions})
@@ -180,6 +199,7 @@ def generate_dataset(config: GenerateConfig, progress: bool = True) -> dict:
         "test": len(test),
         "outcomes": outcomes,
         "excursions": sum(r["excursions"] for r in results),
+        "branches": config.branches,
         "families": list(config.families),
         "scene_seeds": [config.seed_start, config.seed_start + config.scenes - 1],
         "image_size": list(config.image_size),

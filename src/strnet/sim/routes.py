@@ -4,6 +4,8 @@ A route is drawn from a scene's free space: a goal cell with some extra clearanc
 cells whose cost-to-go lies in range, and the smoothed expert path between them, accepted when its
 length falls in [min_length, max_length]. Topological-map nodes are poses every `node_spacing` metres
 along the path, facing along it (the chain of images a robot would record driving the route).
+`sample_route_from` draws another goal for a given start: routes that share a start (branches) differ
+only in where they go, so the goal is what tells their first frames' actions apart.
 """
 
 from __future__ import annotations
@@ -52,6 +54,30 @@ def sample_route(grid: OccupancyGrid, rng: np.random.Generator, min_length: floa
                 start = np.array([*start_xy, wrap_angle(heading[0] + rng.uniform(-yaw_jitter, yaw_jitter))])
                 goal = np.array([*goal_xy, heading[-2] if len(path) > 1 else 0.0])
                 return Route(start=start, goal=goal, path=path, length=length, field=field)
+    return None
+
+
+def sample_route_from(grid: OccupancyGrid, rng: np.random.Generator, start: np.ndarray, min_length: float,
+                      max_length: float, goal_tries: int = 16) -> Route | None:
+    """A route from the pose `start` (x, y, yaw; the yaw is kept) to a new goal, or None when none fits."""
+    if not 0 <= min_length < max_length:
+        raise ValueError(f"route length range must satisfy 0 <= min < max, got {min_length}, {max_length}")
+    roomy = np.argwhere(grid.clearance >= grid.inflation + 0.1)
+    start_cell = grid.nearest_free(start[:2])
+    if len(roomy) == 0 or start_cell is None:
+        return None
+    upper = max_length * (1.0 + grid.config.soft_weight)
+    for _ in range(goal_tries):
+        goal_xy = grid.to_point(tuple(roomy[rng.integers(len(roomy))]))
+        field = CostToGo(grid, goal_xy)
+        if not min_length <= field.distance[start_cell] <= upper:
+            continue
+        path = field.path(start[:2])
+        length = polyline_length(path)
+        if min_length <= length <= max_length:
+            heading = polyline_headings(path)
+            goal = np.array([*goal_xy, heading[-2] if len(path) > 1 else 0.0])
+            return Route(start=np.asarray(start, dtype=float).copy(), goal=goal, path=path, length=length, field=field)
     return None
 
 
