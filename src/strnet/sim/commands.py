@@ -19,6 +19,8 @@ def register(subparsers) -> None:
     g.add_argument("--families", nargs="+", default=["indoor", "outdoor"], help="scene families, used in turn")
     g.add_argument("--seed-start", type=int, default=0, help="first scene seed; data seeds are [0, 1000000)")
     g.add_argument("--trajs-per-scene", type=int, default=2)
+    g.add_argument("--branches", type=int, default=1,
+                   help="consecutive routes of a scene that share one start pose (and go to different goals)")
     g.add_argument("--min-length", type=float, default=4.0)
     g.add_argument("--max-length", type=float, default=20.0)
     g.add_argument("--image-size", nargs=2, type=int, default=[96, 96], metavar=("W", "H"))
@@ -52,7 +54,7 @@ def run_generate(args) -> int:
 
     config = GenerateConfig(
         out=str(args.out), scenes=args.scenes, name=args.name, families=tuple(args.families), seed_start=args.seed_start,
-        trajs_per_scene=args.trajs_per_scene, min_length=args.min_length, max_length=args.max_length,
+        trajs_per_scene=args.trajs_per_scene, branches=args.branches, min_length=args.min_length, max_length=args.max_length,
         image_size=tuple(args.image_size), test_fraction=args.test_fraction,
         noise=NoiseConfig(v_std=args.v_noise, w_std=args.w_noise, excursion_prob=args.excursion_prob), workers=args.workers,
     )
