@@ -166,6 +166,7 @@ def test_every_writing_command_refuses_an_existing_output(tmp_path, capsys, tiny
         "topomap create": ["topomap", "create", str(out), "--trajectory", trajectory],
         "train (fresh run)": ["train", "-c", str(config), "--run-dir", str(out)],
         "export-official": ["export-official", "run", str(out / "keep.txt")],
+        "bench": ["bench", "--policy", "expert", "--out", str(out)],
     }
     for name, argv in commands.items():
         code, err = run(capsys, *argv)

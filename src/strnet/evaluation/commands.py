@@ -32,6 +32,7 @@ def register(subparsers) -> None:
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads for a policy (1 avoids contention with the software renderer's threads)")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--overwrite", action="store_true", help="write into a non-empty --out folder, replacing its results")
     p.set_defaults(func=run)
 
 
@@ -57,6 +58,9 @@ def run(args) -> int:
     from strnet.evaluation.tasks import TASKS, build_task
     from strnet.sim.env import NavSim, SimConfig
 
+    from strnet.outputs import refuse_existing
+
+    refuse_existing(args.out, args.overwrite)  # before the policy loads or a scene renders
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
     names = TASKS.names() if args.task == ["all"] else args.task
