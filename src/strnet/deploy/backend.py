@@ -99,7 +99,8 @@ class TorchBackend:
         self.len_traj_pred = int(config.len_traj_pred)
         self.can_mask_goal = self.arch != "vint"
         self.sampler = None
-        if hasattr(policy, "noise_pred_net"):
+        # The cached DDPM sampler; NaviBridger (no DDPM scheduler) samples through its own bridge sampler.
+        if hasattr(policy, "noise_pred_net") and getattr(policy, "noise_scheduler", None) is not None:
             from strnet.deploy.sampler import CachedSampler
 
             self.sampler = CachedSampler(self.policy)

@@ -12,6 +12,12 @@ For the diffusion policies (STRNet, NoMaD), per test sample:
 * `gc_waypoint_cos`, `uc_waypoint_cos`: cosine similarity of each predicted and label waypoint vector
   (averaged over waypoints), and `gc_trajectory_cos`, `uc_trajectory_cos` of the flattened trajectories.
 
+NaviBridger (a diffusion bridge, docs/design.md "NaviBridger"): `bridge_loss_goal`, `_nogoal`, `_random`,
+its weighted training loss against the clean actions (the reference's evaluation compared the denoised
+output with the prior sample instead), `denoise_mse_goal` the same unweighted, with sigma drawn by the
+training sigma sampler and the prior sampled as in training; `dist_mse`; and the trajectory metrics of
+the real bridge sampler from the prior.
+
 ViNT (no noise predictor, no goal masking): `dist_mse`, `gc_action_mse` (x, y), `gc_waypoint_cos`,
 `gc_trajectory_cos`, `action_loss` (its training action loss over x, y, cos, sin) and, with
 learn_angle, `gc_angle_cos`.
@@ -37,7 +43,8 @@ from strnet.models import diffusion
 GOAL_MASKS = ("goal", "nogoal", "random")
 # Columns of the printed table, in order; a metric an architecture does not have is shown as "-".
 TABLE_METRICS = (
-    "noise_loss_goal", "noise_loss_nogoal", "noise_loss_random", "dist_mse", "gc_action_mse", "uc_action_mse",
+    "noise_loss_goal", "noise_loss_nogoal", "noise_loss_random", "bridge_loss_goal", "bridge_loss_nogoal", "bridge_loss_random",
+    "denoise_mse_goal", "dist_mse", "gc_action_mse", "uc_action_mse",
     "gc_waypoint_cos", "uc_waypoint_cos", "gc_trajectory_cos", "uc_trajectory_cos", "action_loss", "gc_angle_cos",
     "samples",
 )
@@ -101,6 +108,36 @@ def _diffusion_batch(policy: nn.Module, batch: dict[str, Any], sums: _Sums, gene
     _trajectory_metrics(sums, "uc", policy.sample_from_cond(conds["nogoal"], num_samples, generator).float(), labels, action_mask)
 
 
+def _bridge_batch(policy: nn.Module, batch: dict[str, Any], sums: _Sums, generator: torch.Generator,
+                  num_samples: int, goal_mask_prob: float) -> None:
+    from strnet.training.objectives import BridgeObjective
+
+    obs, goal = batch["obs_image"], batch["goal_image"]
+    b, _, h, w = obs.shape
+    context = policy.config.context_size + 1
+    obs_tokens = policy.encode_observations(obs.reshape(b * context, 3, h, w)).reshape(b, context, -1)
+    goal_tokens = policy.encode_goals(obs[:, -3:], goal)
+    device = obs.device
+    draws = {k: v.to(device) for k, v in BridgeObjective(policy.config, 0.0, goal_mask_prob).draw(generator, b).items()}
+    masks = {"goal": torch.zeros(b, device=device), "nogoal": torch.ones(b, device=device), "random": draws["goal_mask"]}
+    conds = {name: policy.fuse(obs_tokens, goal_tokens, mask) for name, mask in masks.items()}
+    action_mask = batch["action_mask"].float()
+    labels = batch["actions"][..., :2].float()
+    clean = diffusion.normalize_deltas(diffusion.waypoints_to_deltas(labels), policy.action_min, policy.action_max)
+    frames = obs if policy.prior.needs_observations else None
+    x_T = policy.sample_prior(conds["goal"], frames, generator).float()  # one prior sample, shared by the three masks
+    for name, cond in conds.items():
+        terms = policy.bridge_losses(clean, draws["sigma"], x_T, draws["noise"], cond)
+        sums.add(f"bridge_loss_{name}", terms["mse"].float(), action_mask)
+        if name == "goal":
+            sums.add("denoise_mse_goal", terms["xs_mse"].float(), action_mask)
+    distance = policy.predict_distance(conds["goal"]).float().squeeze(-1)
+    sums.add("dist_mse", (distance - batch["distance"].float()) ** 2, torch.ones(b, device=device))
+    for prefix, name in (("gc", "goal"), ("uc", "nogoal")):
+        pred = policy.sample_from_cond(conds[name], num_samples, generator, obs_img=frames).float()
+        _trajectory_metrics(sums, prefix, pred, labels, action_mask)
+
+
 def _regression_batch(policy: nn.Module, batch: dict[str, Any], sums: _Sums) -> None:
     distance, actions = policy(batch["obs_image"], batch["goal_image"])
     labels = batch["actions"].float()
@@ -138,7 +175,9 @@ def evaluate(
             if max_batches is not None and i >= max_batches:
                 break
             batch = batch_to_device(batch, device)
-            if diffusion_policy:
+            if hasattr(policy, "bridge_losses"):
+                _bridge_batch(policy, batch, sums, generator, num_samples, goal_mask_prob)
+            elif diffusion_policy:
                 _diffusion_batch(policy, batch, sums, generator, num_samples, goal_mask_prob)
             else:
                 _regression_batch(policy, batch, sums)

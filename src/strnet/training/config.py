@@ -44,6 +44,8 @@ IGNORED_REFERENCE_KEYS = {
     "wandb_log_freq": "wandb receives the same rows as the CSV log (every print_log_freq steps)",
     "goal_type": "only image goals are supported",
     "load_run": "use `strnet train --resume RUN_DIR`",
+    "save_freq": "used by the reference's cVAE loop only; checkpoints follow checkpoint_every and keep_checkpoints",
+    "train_params": "the reference merges it only for model_type: cvae (the cVAE prior's own trainer), which strnet does not run",
 }
 # Keys of the data pipeline (strnet.data.SamplingConfig / DatasetConfig); validated there.
 SAMPLING_KEYS = {"context_size", "len_traj_pred", "learn_angle", "image_size", "normalize", "context_type", "distance", "action"}

@@ -118,6 +118,102 @@ class RegressionObjective(Objective):
         return {"loss": loss, "action_loss": action_loss.detach(), "dist_loss": distance_loss.detach()}
 
 
+def direction_category(waypoints: torch.Tensor, angle_ranges: list[list[float]]) -> torch.Tensor:
+    """waypoints (B, L, 2) -> the direction class (B,) of the last waypoint: the bin [low, high) of
+    atan2(y, x) in degrees in [0, 360); an angle in no bin gets the last class (the reference's rule)."""
+    end = waypoints[:, -1].double()
+    angle = torch.rad2deg(torch.atan2(end[:, 1], end[:, 0]))
+    angle = torch.where(angle < 0, angle + 360, angle)
+    category = torch.full(angle.shape, len(angle_ranges) - 1, dtype=torch.long, device=waypoints.device)
+    for i in reversed(range(len(angle_ranges))):
+        low, high = angle_ranges[i]
+        category = torch.where((angle >= low) & (angle < high), torch.full_like(category, i), category)
+    return category
+
+
+class BridgeObjective(Objective):
+    """NaviBridger (docs/design.md, "NaviBridger"), the reference's loss:
+
+        x0 = normalise(deltas(actions)); x_T = prior sample (no gradient); sigma ~ sigma sampler
+        x_sigma = bridge marginal(x0, x_T, sigma, eps); D = denoiser(x_sigma, sigma, cond)
+        diffusion = masked mean over samples of mean_(L,2) (1/sigma^2 + 1/sigma_data^2) (D - x0)^2
+        loss = alpha * distance + (1 - alpha) * diffusion (+ states loss with the handcraft prior)
+        states = NLL(log(p + 1e-8), direction class of the last waypoint) + MSE(coords, x0)
+
+    The reference's sigma sampler ("uniform") draws the integers 0 .. 9 and uses them as sigma; sigma = 0
+    gets weight 0. The distance term is masked per sample, as for NoMaD (section 11).
+    """
+
+    def __init__(self, policy_config: Any, alpha: float, goal_mask_prob: float) -> None:
+        self.config = policy_config
+        self.alpha = alpha
+        self.goal_mask_prob = goal_mask_prob
+
+    def draw(self, generator: torch.Generator, batch_size: int) -> dict[str, torch.Tensor]:
+        from strnet.models.navibridger import TRAIN_SIGMA_COUNT
+
+        cfg = self.config
+        if cfg.sampler_name == "uniform":
+            sigma = torch.randint(0, TRAIN_SIGMA_COUNT, (batch_size,), generator=generator).float()
+        elif cfg.sampler_name == "real-uniform":
+            sigma = torch.rand(batch_size, generator=generator) * (cfg.sigma_max - cfg.sigma_min) + cfg.sigma_min
+        else:  # lognormal, as the reference's LogNormalSampler: exp(N(-1.2, 1.2^2))
+            sigma = torch.exp(-1.2 + 1.2 * torch.randn(batch_size, generator=generator))
+        draws = {
+            "goal_mask": (torch.rand(batch_size, generator=generator) < self.goal_mask_prob).float(),
+            "sigma": sigma,
+            "noise": torch.randn(batch_size, cfg.len_traj_pred, 2, generator=generator),
+        }
+        if cfg.prior_policy == "gaussian":
+            draws["prior_noise"] = torch.randn(batch_size, cfg.len_traj_pred, 2, generator=generator)
+        elif cfg.prior_policy == "cvae":
+            draws["prior_latent"] = torch.randn(batch_size, cfg.latent_dim, generator=generator)
+        else:  # handcraft: a seed per sample; each rank seeds its torch and numpy draws from its first row
+            draws["prior_seed"] = torch.randint(0, 2**31 - 1, (batch_size,), generator=generator)
+        return draws
+
+    def weights(self, batch, draws):
+        return {"action": batch["action_mask"].float(), "distance": 1.0 - draws["goal_mask"]}
+
+    def prior_sample(self, policy, batch, draws, states) -> torch.Tensor:
+        import numpy as np
+
+        with torch.no_grad():
+            if "prior_noise" in draws:
+                return draws["prior_noise"]
+            if "prior_latent" in draws:
+                return policy.prior.module.decode(batch["obs_image"].float(), draws["prior_latent"]).float()
+            seed = int(draws["prior_seed"][0])
+            generator = torch.Generator().manual_seed(seed)
+            x_T = policy.prior.from_states(states[0], states[1], generator, np.random.RandomState(seed))
+            return x_T.to(batch["obs_image"].device)
+
+    def __call__(self, policy, batch, draws, weight_means):
+        cond = policy.encode(batch["obs_image"], batch["goal_image"], draws["goal_mask"])
+        waypoints = batch["actions"][..., :2].float()
+        clean = diffusion.normalize_deltas(diffusion.waypoints_to_deltas(waypoints), policy.action_min, policy.action_max)
+        out: dict[str, torch.Tensor] = {}
+        states_loss = None
+        states = None
+        if self.config.prior_policy == "handcraft":
+            probs, coords = states = policy.predict_states(cond)
+            category = direction_category(waypoints, self.config.angle_ranges)
+            class_loss = F.nll_loss(torch.log(probs.float() + 1e-8), category)
+            states_loss = class_loss + F.mse_loss(coords.float(), clean)
+            out["states_loss"] = states_loss.detach()
+        x_T = self.prior_sample(policy, batch, draws, states)
+        terms = policy.bridge_losses(clean, draws["sigma"], x_T.float(), draws["noise"], cond)
+        diffusion_loss = masked_mean(terms["mse"].float(), batch["action_mask"].float(), weight_means["action"])
+        distance_error = (policy.predict_distance(cond).float().squeeze(-1) - batch["distance"].float()) ** 2
+        distance_loss = masked_mean(distance_error, 1.0 - draws["goal_mask"], weight_means["distance"])
+        loss = self.alpha * distance_loss + (1.0 - self.alpha) * diffusion_loss
+        if states_loss is not None:
+            loss = loss + states_loss
+        return {"loss": loss, "diffusion_loss": diffusion_loss.detach(), "dist_loss": distance_loss.detach(),
+                "denoise_mse": masked_mean(terms["xs_mse"].detach().float(), batch["action_mask"].float(), weight_means["action"]),
+                "cond_spread": condition_spread(cond.detach()), **out}
+
+
 def _diffusion(config: Any) -> DiffusionObjective:
     return DiffusionObjective(
         alpha=config.train.alpha,
@@ -130,6 +226,7 @@ def _diffusion(config: Any) -> DiffusionObjective:
 OBJECTIVES.register("strnet")(_diffusion)
 OBJECTIVES.register("nomad")(_diffusion)
 OBJECTIVES.register("vint")(lambda config: RegressionObjective(alpha=config.train.alpha))
+OBJECTIVES.register("navibridger")(lambda config: BridgeObjective(config.policy, config.train.alpha, config.goal_mask_prob))
 
 
 def build_objective(config: Any) -> Objective:

@@ -325,7 +325,7 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
                 with torch.autocast(device.type, dtype=dtype) if dtype is not None else nullcontext():
                     metrics = evaluate(net, batches, num_samples=1, seed=tc.seed, goal_mask_prob=config.goal_mask_prob or 0.5)
                 logger.scalars(step, step // steps_per_epoch, f"val/{name}", metrics)
-                say(f"step {step} val/{name}: " + ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if k in ("noise_loss_goal", "dist_mse", "gc_action_mse", "action_loss")))
+                say(f"step {step} val/{name}: " + ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if k in ("noise_loss_goal", "bridge_loss_goal", "dist_mse", "gc_action_mse", "action_loss")))
         ctx.barrier()
 
     def visualise(batch: dict) -> None:
@@ -335,7 +335,9 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
         with torch.no_grad():
             cond = net.encode(obs, goal)
             generator = torch.Generator().manual_seed(tc.seed)
-            pred = net.sample_from_cond(cond, 8 if hasattr(net, "predict_noise") else 1, generator)
+            # A prior that samples from the frames themselves (NaviBridger's cVAE) gets them.
+            frames = {"obs_img": obs} if getattr(getattr(net, "prior", None), "needs_observations", False) else {}
+            pred = net.sample_from_cond(cond, 8 if hasattr(net, "predict_noise") else 1, generator, **frames)
             dist_pred = net.predict_distance(cond).squeeze(-1)
         path = plot_samples(
             run_dir / "images" / f"train_{ckpt.checkpoint_name(step)}.png", obs, goal, batch["actions"][:count], pred,
