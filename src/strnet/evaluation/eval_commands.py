@@ -121,7 +121,9 @@ def _eval(args: argparse.Namespace) -> int:
         source = Path(info["source"])
         out = source.parent / f"eval-{args.split}.json" if info["weights"] != "official" else Path(f"eval-{source.stem}.json")
     Path(out).parent.mkdir(parents=True, exist_ok=True)
-    Path(out).write_text(json.dumps(report, indent=2, allow_nan=True))
+    from strnet.outputs import atomic_write_text
+
+    atomic_write_text(out, json.dumps(report, indent=2, allow_nan=True))  # a full disk leaves the old file, named
     print(format_table(results, TABLE_METRICS))
     if args.localisation:
         print("topological-map localisation (loc_radius -1: every node)")

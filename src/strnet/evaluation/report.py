@@ -85,8 +85,10 @@ def write_summary(out_dir: Path, records: Sequence[dict[str, Any]], title: str =
     """Write summary.json and summary.md into `out_dir`; returns the rows."""
     rows = summary_table(records)
     out_dir = Path(out_dir)
-    (out_dir / "summary.json").write_text(json.dumps({"title": title, "localisation": localisation, "rows": rows}, indent=2))
-    (out_dir / "summary.md").write_text(summary_markdown(rows, title))
+    from strnet.outputs import atomic_write_text
+
+    atomic_write_text(out_dir / "summary.json", json.dumps({"title": title, "localisation": localisation, "rows": rows}, indent=2))
+    atomic_write_text(out_dir / "summary.md", summary_markdown(rows, title))
     return rows
 
 
