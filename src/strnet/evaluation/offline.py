@@ -11,6 +11,10 @@ For the diffusion policies (STRNet, NoMaD), per test sample:
   observation and waypoints, over samples with action mask 1;
 * `gc_waypoint_cos`, `uc_waypoint_cos`: cosine similarity of each predicted and label waypoint vector
   (averaged over waypoints), and `gc_trajectory_cos`, `uc_trajectory_cos` of the flattened trajectories.
+* `gc_endpoint_r2`, `uc_endpoint_r2`: the share of the label end points' variance that the mean of the
+  sampled end points explains, 1 - E|mean end - label end|^2 / Var(label end). 0 means the policy
+  predicts the same trajectory whatever it sees (cosines near 1 and a small MSE can hide that: most
+  trajectories point forward); 1 means it predicts each label.
 
 NaviBridger (a diffusion bridge, docs/design.md "NaviBridger"): `bridge_loss_goal`, `_nogoal`, `_random`,
 its weighted training loss against the clean actions (the reference's evaluation compared the denoised
@@ -45,7 +49,8 @@ GOAL_MASKS = ("goal", "nogoal", "random")
 TABLE_METRICS = (
     "noise_loss_goal", "noise_loss_nogoal", "noise_loss_random", "bridge_loss_goal", "bridge_loss_nogoal", "bridge_loss_random",
     "denoise_mse_goal", "dist_mse", "gc_action_mse", "uc_action_mse",
-    "gc_waypoint_cos", "uc_waypoint_cos", "gc_trajectory_cos", "uc_trajectory_cos", "action_loss", "gc_angle_cos",
+    "gc_waypoint_cos", "uc_waypoint_cos", "gc_trajectory_cos", "uc_trajectory_cos", "gc_endpoint_r2", "uc_endpoint_r2",
+    "action_loss", "gc_angle_cos",
     "samples",
 )
 INTEGER_METRICS = ("samples", "loc_frames", "loc_pairs", "loc_every", "loc_radius")
@@ -77,6 +82,23 @@ def _trajectory_metrics(sums: _Sums, prefix: str, pred: torch.Tensor, label: tor
     sums.add(f"{prefix}_action_mse", ((pred - label) ** 2).mean(dim=(1, 2, 3)), mask)
     sums.add(f"{prefix}_waypoint_cos", F.cosine_similarity(pred, label, dim=-1).mean(dim=(1, 2)), mask)
     sums.add(f"{prefix}_trajectory_cos", F.cosine_similarity(pred.flatten(2), label.flatten(2), dim=-1).mean(dim=1), mask)
+    end, label_end = pred[:, :, -1].mean(dim=1), label[:, 0, -1]
+    sums.add(f"_{prefix}_end_error_sq", ((end - label_end) ** 2).sum(dim=-1), mask)
+    sums.add(f"_{prefix}_label_end_sq", (label_end ** 2).sum(dim=-1), mask)
+    for axis in range(label_end.shape[-1]):
+        sums.add(f"_{prefix}_label_end_{axis}", label_end[:, axis], mask)
+
+
+def _endpoint_r2(means: dict[str, float]) -> dict[str, float]:
+    """The `*_endpoint_r2` metrics from the private sums of `_trajectory_metrics`; drops those sums."""
+    out = {k: v for k, v in means.items() if not k.startswith("_")}
+    for prefix in ("gc", "uc"):
+        if f"_{prefix}_end_error_sq" not in means:
+            continue
+        centre_sq = sum(means[f"_{prefix}_label_end_{axis}"] ** 2 for axis in range(2))
+        variance = means[f"_{prefix}_label_end_sq"] - centre_sq
+        out[f"{prefix}_endpoint_r2"] = 1.0 - means[f"_{prefix}_end_error_sq"] / variance if variance > 0 else math.nan
+    return out
 
 
 def _diffusion_batch(policy: nn.Module, batch: dict[str, Any], sums: _Sums, generator: torch.Generator,
@@ -187,7 +209,7 @@ def evaluate(
         policy.train(was_training)
     if samples == 0:
         raise ValueError("evaluate: the data yielded no batches")
-    return {**sums.means(), "samples": float(samples), "action_samples": float(action_samples)}
+    return {**_endpoint_r2(sums.means()), "samples": float(samples), "action_samples": float(action_samples)}
 
 
 def format_table(results: Mapping[str, Mapping[str, float]], metrics: Sequence[str] = TABLE_METRICS) -> str:
