@@ -73,14 +73,44 @@ def test_folder_without_film_graphs_samples_the_reference_way(exported):
 
 
 def test_onnx_navigator_localises_like_torch(exported):
+    """Same windows and distances over a topomap. The closest node is given (the oracle localisation):
+    this untrained policy predicts the same distance for every node to 6 decimals, so an arg-min would
+    compare float noise, and one flipped tie would move every later window."""
     policy, backend = exported
     topomap = Topomap.from_frames(frames(5, seed=2))
     decisions = {}
     for name, b in (("torch", TorchBackend(policy)), ("onnx", backend)):
         navigator = Navigator(b, NavigatorConfig(radius=2, pad_context=True), seed=0)
         navigator.reset(topomap, start_node=2)
-        decisions[name] = [navigator.step(f) for f in frames(3, seed=1)]
+        decisions[name] = [navigator.step(f, closest_node=k) for k, f in zip((2, 3, 4), frames(3, seed=1))]
     for a, b in zip(decisions["torch"], decisions["onnx"]):
         assert (a.closest_node, a.subgoal, a.window) == (b.closest_node, b.subgoal, b.window)
         np.testing.assert_allclose(a.distances, b.distances, atol=1e-4)
         assert b.trajectories.shape == (8, 8, 2) and np.isfinite(b.trajectories).all()
+    assert [d.window for d in decisions["onnx"]] == [(0, 4), (1, 4), (2, 4)]
+
+
+def test_graphs_carry_preprocessing_and_axis_names(exported):
+    """A caller without strnet's Python finds the preprocessing and a named batch axis in every graph."""
+    import json
+
+    import onnx
+
+    from strnet.deploy.onnx_export import DYNAMIC_AXES
+
+    _, backend = exported
+    meta = backend.metadata["preprocessing"]
+    assert meta["mean"] == [0.485, 0.456, 0.406] and meta["std"] == [0.229, 0.224, 0.225] and meta["image_size"] == [32, 32]
+    assert "1 = goal masked" in meta["goal_mask"] and "R, G, B" in meta["image_layout"] and "4:3" in meta["crop"]
+    assert "max_v / frame_rate" in meta["metres"]
+    for name, session in backend.sessions.items():
+        axis = DYNAMIC_AXES[name]
+        assert backend.metadata["dynamic_axes"][name] == axis
+        for value in (*session.get_inputs(), *session.get_outputs()):
+            if name == "noise_predictor_biased" and value.name.startswith("bias_"):
+                continue  # the FiLM biases are (1, C_i): no dynamic axis
+            assert value.shape[0] == axis, (name, value.name, value.shape)
+        graph_meta = session.get_modelmeta().custom_metadata_map
+        assert json.loads(graph_meta["strnet.preprocessing"]) == meta and graph_meta["strnet.dynamic_axis"] == axis
+    model = onnx.load(str(backend.folder / "fusion.onnx"))
+    assert [d.dim_param for d in model.graph.input[0].type.tensor_type.shape.dim][0] == "batch"

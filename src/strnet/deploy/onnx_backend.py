@@ -42,6 +42,7 @@ class OnnxBackend:
         import yaml
 
         folder = Path(folder)
+        self.folder = folder
         meta_path = folder / METADATA_FILE
         if not meta_path.is_file():
             raise FileNotFoundError(f"{meta_path}: missing; export the policy with `strnet export onnx CKPT {folder}`")

@@ -9,8 +9,12 @@
   noise_predictor_biased.onnx  sample (B, L, 2), bias_0 .. bias_{n-1} (1, C_i) -> noise       (NoMaD, STRNet)
   action_head.onnx     cond (B, 32) -> waypoints (B, L, 2 or 4)                               (ViNT)
   distance_head.onnx   cond (B, D') -> distance (B, 1)
-and `strnet_onnx.yaml` with the policy config, the action range and the DDPM schedule, so that the
-onnxruntime backend (onnx_backend.py) can sample without PyTorch. The EfficientNet trunks switch to
+and `strnet_onnx.yaml` with the policy config, the action range, the DDPM schedule and `preprocessing`
+(what a caller in any language must do: RGB order, the resize / crop rule, ImageNet mean / std, the
+frame order, the goal-mask convention 1 = masked, how waypoints become metres), so that the
+onnxruntime backend (onnx_backend.py) can sample without PyTorch. Each graph carries the same
+`preprocessing` as JSON in its metadata (`strnet.preprocessing`), and its batch axis has a name
+that says what it counts (`DYNAMIC_AXES`: frames, batch, samples, timesteps). The EfficientNet trunks switch to
 plain swish first (`export_friendly`, numerically identical). ViNT's fusion has no mask input.
 The last two split the noise predictor as strnet's deployment sampler does (sampler.py): the FiLM
 biases of the UNet's residual blocks once per control step, then the UNet with its 1-D convolutions
@@ -27,6 +31,60 @@ from typing import Any
 
 METADATA_FILE = "strnet_onnx.yaml"
 OPSET = 18
+# The readable name of each graph's dynamic axis 0 (every input and output that has it).
+DYNAMIC_AXES = {
+    "obs_trunk": "frames", "goal_trunk": "batch", "fusion": "batch", "noise_predictor": "samples",
+    "film_biases": "timesteps", "noise_predictor_biased": "samples", "action_head": "batch", "distance_head": "batch",
+}
+
+
+def preprocessing_metadata(config) -> dict[str, Any]:
+    """What a non-Python caller needs to turn camera frames into inputs and outputs into metres."""
+    from strnet.data.image import IMAGENET_MEAN, IMAGENET_STD
+
+    width, height = (int(v) for v in config.image_size)
+    return {
+        "image_layout": f"float32 (N, 3, {height}, {width}), channels R, G, B (true RGB order, not BGR)",
+        "image_size": [width, height],
+        "resize": "bicubic to image_size",
+        "crop": "training: the largest centred 4:3 window before the resize (strnet's deployment default); "
+                "the reference navigate.py and NavDP's servers resize the whole frame without a crop",
+        "scale": "pixel / 255",
+        "mean": list(IMAGENET_MEAN),
+        "std": list(IMAGENET_STD),
+        "normalise": "(pixel / 255 - mean[c]) / std[c]",
+        "context": f"{int(config.context_size) + 1} frames, oldest first; obs_trunk encodes each frame, fusion takes them stacked",
+        "goal_mask": "int64 (B,): 1 = goal masked (explore, the goal image is ignored), 0 = goal used",
+        "waypoints": "noise_predictor output x in [-1, 1] -> deltas (x + 1) / 2 * (action_max - action_min) + action_min, "
+                     "cumulative sum over the L waypoints; normalised units, (x forward, y left)",
+        "metres": "waypoint * max_v / frame_rate of the robot (robot.yaml; reference max_v 0.2 m/s, frame_rate 4 Hz: 0.05 m per unit)",
+        "distance": "distance_head output: temporal distance to the goal in waypoint spacings (categories)",
+    }
+
+
+def _annotate(path: Path, axis_name: str, preprocessing: dict[str, Any]) -> None:
+    """Name the dynamic axis 0 and attach the preprocessing as graph metadata, in place."""
+    import json
+
+    import onnx
+
+    model = onnx.load(str(path))
+    graph = model.graph
+    symbols = {
+        value.type.tensor_type.shape.dim[0].dim_param
+        for value in (*graph.input, *graph.output)
+        if value.type.tensor_type.shape.dim and value.type.tensor_type.shape.dim[0].dim_param
+    }
+    for value in (*graph.input, *graph.output, *graph.value_info):
+        for dim in value.type.tensor_type.shape.dim:
+            if dim.dim_param in symbols:
+                dim.dim_param = axis_name
+    del model.metadata_props[:]
+    for key, value in (("strnet.preprocessing", json.dumps(preprocessing)), ("strnet.dynamic_axis", axis_name)):
+        entry = model.metadata_props.add()
+        entry.key, entry.value = key, value
+    model.doc_string = f"strnet {path.stem}; axis 0 '{axis_name}'; preprocessing in metadata 'strnet.preprocessing'"
+    onnx.save(model, str(path))
 
 
 class _ExportFunctional:
@@ -219,6 +277,7 @@ def export_onnx(policy, out_dir: str | os.PathLike, optimize: bool = True) -> di
     outputs = {"obs_trunk": ["obs_tokens"], "goal_trunk": ["goal_tokens"], "fusion": ["cond"], "noise_predictor": ["noise"],
                "noise_predictor_biased": ["noise"], "action_head": ["waypoints"], "distance_head": ["distance"]}
     inputs = example_inputs(policy)
+    preprocessing = preprocessing_metadata(policy.config)
     paths: dict[str, Path] = {}
     for name, module in modules.items():
         args = inputs[name]
@@ -237,9 +296,13 @@ def export_onnx(policy, out_dir: str | os.PathLike, optimize: bool = True) -> di
                 module, arguments, str(path), input_names=list(args), output_names=outputs[name],
                 dynamic_shapes=dynamic, opset_version=OPSET, dynamo=True, external_data=False, optimize=optimize,
             )
+        _annotate(path, DYNAMIC_AXES[name], preprocessing)
         paths[name] = path
     config = policy.config.to_dict()
-    metadata: dict[str, Any] = {"arch": policy.arch, "config": config, "graphs": {k: p.name for k, p in paths.items()}, "opset": OPSET}
+    metadata: dict[str, Any] = {
+        "arch": policy.arch, "config": config, "graphs": {k: p.name for k, p in paths.items()}, "opset": OPSET,
+        "dynamic_axes": {k: DYNAMIC_AXES[k] for k in paths}, "preprocessing": preprocessing,
+    }
     if policy.arch != "vint":
         scheduler = policy.noise_scheduler
         metadata["action_min"] = [float(v) for v in policy.action_min]
