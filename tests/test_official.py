@@ -115,7 +115,7 @@ def test_not_a_checkpoint(tmp_path):
         strnet.load_official(path)
     with pytest.raises(FileNotFoundError, match="absent.pth"):
         strnet.load_official(tmp_path / "absent.pth")
-    with pytest.raises(CheckpointError, match="not a STRNet, NoMaD or ViNT checkpoint"):
+    with pytest.raises(CheckpointError, match="not a STRNet, NoMaD, ViNT or NaviBridger checkpoint"):
         strnet.load_official({"foo.weight": torch.zeros(1)})
 
 
