@@ -31,6 +31,12 @@ warmup_epochs: 0.1
 ema_power: 0.5
 alpha: 0.1              # the reference's 1e-4 leaves the encoder no distance signal
 goal_mask_prob: 0.25
+# The range the diffusion head normalises action deltas (in units of metric_waypoint_spacing) into
+# [-1, 1]. The reference's [-2.5, -4]..[5, 4] suits real robots; the simulator's deltas lie in
+# [-0.1, 1.1] forward and [-1.1, 1.1] sideways (max_v / frame_rate bounds them), so with it they filled
+# 2-14 % of the range and the denoiser's signal drowned in its unit noise. With this range, 64 fixed
+# samples were fitted to an end-point R^2 of 0.64 in 500 steps; with the reference's, -0.94 after 300.
+action_stats: {min: [-0.2, -1.2], max: [1.2, 1.2]}
 distance_bias_init: auto
 num_workers: 0
 distance: {min_dist_cat: 0, max_dist_cat: 20}
