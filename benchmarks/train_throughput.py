@@ -13,6 +13,10 @@ them). Models use the reference configs (STRNet/NoMaD: context 3; ViNT: context 
     eager-1t     eager with one thread
     fast-bf16    fast under bf16 autocast (CPU: not used by the trainer; measured here)
     fast-compile fast with each trunk compiled (torch.compile; the first step includes compiling)
+    ddp2         the fast step data-parallel over 2 processes of one thread each (what
+                 `torchrun --nproc_per_node 2 -m strnet.cli train ...` runs on the CPU, gloo), each
+                 rank with --batch-size samples: a global batch twice the other rows'
+    ddp2-half    the same with --batch-size / 2 per rank: the global batch of the other rows
 
 The modes take turns: every round runs --steps steps of each mode in turn, the first round is a
 warm-up, and each figure is the median over the other rounds, so a load that comes and goes (a shared
@@ -55,17 +59,19 @@ MODES = {  # TrainConfig keys per mode; cpu_threads None = torch's default
     "eager-1t": {**EAGER, "cpu_threads": 1},
     "fast-bf16": {"bf16": True},
     "fast-compile": {"compile": True},
+    "ddp2": {"ranks": 2, "rank_batch": 1.0},
+    "ddp2-half": {"ranks": 2, "rank_batch": 0.5},
 }
 
 
-def run_config(arch: str, size: int, data: dict, args: argparse.Namespace):
+def run_config(arch: str, size: int, data: dict, args: argparse.Namespace, batch_size: int | None = None):
     from strnet.training.config import RunConfig
 
     keys = dict(REFERENCE[arch], image_size=[size, size])
     if args.context_size is not None:
         keys["context_size"] = args.context_size
     return RunConfig.from_mapping({
-        **keys, "batch_size": args.batch_size, "alpha": 0.5 if arch == "vint" else 1e-4,
+        **keys, "batch_size": batch_size or args.batch_size, "alpha": 0.5 if arch == "vint" else 1e-4,
         "datasets": {"recon": {**data, "end_slack": 0, "negative_mining": True}},
     })
 
@@ -73,14 +79,16 @@ def run_config(arch: str, size: int, data: dict, args: argparse.Namespace):
 class Stepper:
     """One mode's policy, optimiser and EMA; `step()` runs and times one training step."""
 
-    def __init__(self, config, mode: str, device: torch.device, threads: int) -> None:
+    def __init__(self, config, mode: str, device: torch.device, threads: int, distributed: bool = False) -> None:
+        from torch import nn
+
         from strnet.models.policy import build_policy_from_config
         from strnet.training.ema import EMA
         from strnet.training.fast_step import FastStep, apply_fast_step, resolve
         from strnet.training.objectives import TrainingStep, build_objective
         from strnet.training.optim import build_optimizer
 
-        keys = dict(MODES[mode])
+        keys = {k: v for k, v in MODES[mode].items() if k not in ("ranks", "rank_batch")}
         self.bf16 = keys.pop("bf16", False)
         settings = resolve(config.train, device)
         settings = FastStep(**{**settings.__dict__, **keys})
@@ -92,6 +100,8 @@ class Stepper:
         torch.set_num_threads(threads)  # restored; set per step below
         self.objective = build_objective(config)
         self.module = TrainingStep(self.policy, self.objective).train()
+        if distributed:  # as the trainer wraps it under torchrun (gloo on the CPU)
+            self.module = nn.parallel.DistributedDataParallel(self.module)
         self.optimizer = build_optimizer(self.policy, config.train)
         self.ema = EMA(self.policy)
         self.device = device
@@ -131,6 +141,68 @@ class Stepper:
             self.times.append(elapsed)
         else:
             self.warmup_s = getattr(self, "warmup_s", 0.0) + elapsed
+
+
+class DistributedStepper:
+    """A data-parallel mode: `ranks` worker processes, each a one-thread fast Stepper wrapped in DDP.
+
+    `step(record)` runs one step on every rank at once; the times are rank 0's (DDP's gradient
+    all-reduce makes the ranks wait for each other), and `batch_size` counts the samples of all ranks.
+    """
+
+    def __init__(self, arch: str, size: int, data: dict, args: argparse.Namespace, mode: str) -> None:
+        import multiprocessing as mp
+        import socket
+
+        ranks = MODES[mode]["ranks"]
+        rank_batch = max(1, int(args.batch_size * MODES[mode]["rank_batch"]))
+        with socket.socket() as sock:
+            sock.bind(("127.0.0.1", 0))
+            port = sock.getsockname()[1]
+        ctx = mp.get_context("spawn")
+        self.pipes, self.workers = [], []
+        for rank in range(ranks):
+            parent, child = ctx.Pipe()
+            worker = ctx.Process(target=_distributed_worker, args=(rank, ranks, port, arch, size, data, args, rank_batch, child))
+            worker.start()
+            self.pipes.append(parent)
+            self.workers.append(worker)
+        for pipe in self.pipes:
+            self.settings_text = pipe.recv()
+        self.settings_text += f" ddp={ranks}x{rank_batch}"
+        self.batch_size = ranks * rank_batch
+        self.bf16 = False
+        self.times: list[float] = []
+        self.warmup_s = 0.0
+
+    def step(self, record: bool) -> None:
+        for pipe in self.pipes:
+            pipe.send("step")
+        elapsed = [pipe.recv() for pipe in self.pipes][0]
+        if record:
+            self.times.append(elapsed)
+        else:
+            self.warmup_s += elapsed
+
+    def close(self) -> None:
+        for pipe in self.pipes:
+            pipe.send(None)
+        for worker in self.workers:
+            worker.join()
+
+
+def _distributed_worker(rank, ranks, port, arch, size, data, args, rank_batch, pipe) -> None:
+    import torch.distributed as dist
+
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    torch.set_flush_denormal(not args.keep_denormals)
+    dist.init_process_group("gloo", rank=rank, world_size=ranks)
+    stepper = Stepper(run_config(arch, size, data, args, rank_batch), "fast", torch.device("cpu"), 1, distributed=True)
+    pipe.send(stepper.settings.describe())
+    while pipe.recv() is not None:
+        stepper.step(record=True)
+        pipe.send(stepper.times[-1])
+    dist.destroy_process_group()
 
 
 def loader_rate(config, workers: int, batches: int, batch_size: int) -> float:
@@ -200,19 +272,27 @@ def main() -> None:
         for arch in args.archs:
             for size in args.image_sizes:
                 config = run_config(arch, size, data, args)
-                steppers = {mode: Stepper(config, mode, device, threads) for mode in args.modes}
+                steppers = {
+                    mode: DistributedStepper(arch, size, data, args, mode) if "ranks" in MODES[mode] else Stepper(config, mode, device, threads)
+                    for mode in args.modes
+                }
                 print(f"{arch} {size}x{size}: start, {load_line()}", flush=True)
                 for round_ in range(args.rounds + 1):
                     for stepper in steppers.values():
                         for _ in range(args.steps):
                             stepper.step(record=round_ > 0)
                 torch.set_num_threads(threads)
-                base = statistics.median(steppers["eager"].times)
+                base = args.batch_size / statistics.median(steppers["eager"].times)
                 for mode, stepper in steppers.items():
                     seconds = statistics.median(stepper.times)
-                    settings = stepper.settings.describe() + (" bf16-autocast" if stepper.bf16 else "")
-                    rows.append((arch, size, mode, settings, args.batch_size / seconds, seconds, base / seconds))
-                    print(f"  {mode}: {args.batch_size / seconds:.1f} samples/s, {seconds * 1000:.0f} ms/step, x{base / seconds:.2f} "
+                    rate = stepper.batch_size / seconds
+                    if isinstance(stepper, DistributedStepper):
+                        settings = stepper.settings_text
+                        stepper.close()
+                    else:
+                        settings = stepper.settings.describe() + (" bf16-autocast" if stepper.bf16 else "")
+                    rows.append((arch, size, mode, settings, rate, seconds, rate / base))
+                    print(f"  {mode}: {rate:.1f} samples/s, {seconds * 1000:.0f} ms/step, x{rate / base:.2f} "
                           f"(first round {stepper.warmup_s:.1f} s)", flush=True)
                 print(f"{arch} {size}x{size}: end, {load_line()}", flush=True)
                 fast = min(s for a, z, m, _, _, s, _ in rows if a == arch and z == size)
@@ -221,7 +301,7 @@ def main() -> None:
                     loaders.append((arch, size, w, rate, rate * fast / args.batch_size))
                 del steppers
     print()
-    print("| arch | image | mode | settings | samples/s | ms/step | x eager |")
+    print("| arch | image | mode | settings | samples/s | ms/step | x eager (samples/s) |")
     print("|---|---|---|---|---|---|---|")
     for arch, size, mode, settings, rate, seconds, ratio in rows:
         print(f"| {arch} | {size}x{size} | {mode} | {settings} | {rate:.1f} | {seconds * 1000:.0f} | {ratio:.2f} |")
