@@ -101,20 +101,21 @@ def _endpoint_r2(means: dict[str, float]) -> dict[str, float]:
     return out
 
 
-def _diffusion_batch(policy: nn.Module, batch: dict[str, Any], sums: _Sums, generator: torch.Generator,
-                     num_samples: int, goal_mask_prob: float) -> None:
-    obs, goal = batch["obs_image"], batch["goal_image"]
+def _conditions(policy: nn.Module, obs: torch.Tensor, goal: torch.Tensor, random_mask: torch.Tensor) -> dict[str, torch.Tensor]:
+    """The condition vectors of each GOAL_MASKS entry: goal kept, masked, and masked where `random_mask` is 1."""
     b, _, h, w = obs.shape
     context = policy.config.context_size + 1
     obs_tokens = policy.encode_observations(obs.reshape(b * context, 3, h, w)).reshape(b, context, -1)
     goal_tokens = policy.encode_goals(obs[:, -3:], goal)
-    device = obs.device
-    masks = {
-        "goal": torch.zeros(b, device=device),
-        "nogoal": torch.ones(b, device=device),
-        "random": (torch.rand(b, generator=generator) < goal_mask_prob).float().to(device),
-    }
-    conds = {name: policy.fuse(obs_tokens, goal_tokens, mask) for name, mask in masks.items()}
+    masks = {"goal": torch.zeros(b, device=obs.device), "nogoal": torch.ones(b, device=obs.device), "random": random_mask}
+    return {name: policy.fuse(obs_tokens, goal_tokens, mask) for name, mask in masks.items()}
+
+
+def _diffusion_batch(policy: nn.Module, batch: dict[str, Any], sums: _Sums, generator: torch.Generator,
+                     num_samples: int, goal_mask_prob: float) -> None:
+    obs, goal = batch["obs_image"], batch["goal_image"]
+    b, device = obs.shape[0], obs.device
+    conds = _conditions(policy, obs, goal, (torch.rand(b, generator=generator) < goal_mask_prob).float().to(device))
     action_mask = batch["action_mask"].float()
     labels = batch["actions"][..., :2].float()
     clean = diffusion.normalize_deltas(diffusion.waypoints_to_deltas(labels), policy.action_min, policy.action_max)
@@ -135,14 +136,9 @@ def _bridge_batch(policy: nn.Module, batch: dict[str, Any], sums: _Sums, generat
     from strnet.training.objectives import BridgeObjective
 
     obs, goal = batch["obs_image"], batch["goal_image"]
-    b, _, h, w = obs.shape
-    context = policy.config.context_size + 1
-    obs_tokens = policy.encode_observations(obs.reshape(b * context, 3, h, w)).reshape(b, context, -1)
-    goal_tokens = policy.encode_goals(obs[:, -3:], goal)
-    device = obs.device
+    b, device = obs.shape[0], obs.device
     draws = {k: v.to(device) for k, v in BridgeObjective(policy.config, 0.0, goal_mask_prob).draw(generator, b).items()}
-    masks = {"goal": torch.zeros(b, device=device), "nogoal": torch.ones(b, device=device), "random": draws["goal_mask"]}
-    conds = {name: policy.fuse(obs_tokens, goal_tokens, mask) for name, mask in masks.items()}
+    conds = _conditions(policy, obs, goal, draws["goal_mask"])
     action_mask = batch["action_mask"].float()
     labels = batch["actions"][..., :2].float()
     clean = diffusion.normalize_deltas(diffusion.waypoints_to_deltas(labels), policy.action_min, policy.action_max)

@@ -30,8 +30,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from strnet.config import NaviBridgerConfig
-from strnet.models.policy import POLICIES, NavPolicy
-from strnet.models.nomad import NoMaDEncoder
+from strnet.models.policy import POLICIES, NavPolicy, build_nomad_encoder
 from strnet.registry import Registry
 
 # The reference's training sigma sampler draws integer indices 0 .. num_timesteps - 1 and uses them as
@@ -565,14 +564,5 @@ class NaviBridgerPolicy(NavPolicy):
 
 @POLICIES.register("navibridger")
 def _build_navibridger(config: NaviBridgerConfig) -> NaviBridgerPolicy:
-    encoder = NoMaDEncoder(
-        context_size=config.context_size,
-        encoding_size=config.encoding_size,
-        mha_num_attention_heads=config.mha_num_attention_heads,
-        mha_num_attention_layers=config.mha_num_attention_layers,
-        mha_ff_dim_factor=config.mha_ff_dim_factor,
-        obs_encoder=config.obs_encoder,
-        trunk_norm=config.trunk_norm or "group",
-    )
-    return NaviBridgerPolicy(config, encoder)
+    return NaviBridgerPolicy(config, build_nomad_encoder(config))
 

@@ -176,9 +176,9 @@ def _build_strnet(config: StrnetConfig) -> NavPolicy:
     return NavPolicy(config, encoder)
 
 
-@POLICIES.register("nomad")
-def _build_nomad(config: NomadConfig) -> NavPolicy:
-    encoder = NoMaDEncoder(
+def build_nomad_encoder(config: NomadConfig) -> NoMaDEncoder:
+    """NoMaD's encoder from a config with its keys (NoMaD's own, and NaviBridger's, which reuses it)."""
+    return NoMaDEncoder(
         context_size=config.context_size,
         encoding_size=config.encoding_size,
         mha_num_attention_heads=config.mha_num_attention_heads,
@@ -187,7 +187,11 @@ def _build_nomad(config: NomadConfig) -> NavPolicy:
         obs_encoder=config.obs_encoder,
         trunk_norm=config.trunk_norm or "group",
     )
-    return NavPolicy(config, encoder)
+
+
+@POLICIES.register("nomad")
+def _build_nomad(config: NomadConfig) -> NavPolicy:
+    return NavPolicy(config, build_nomad_encoder(config))
 
 
 @POLICIES.register("vint")
