@@ -166,7 +166,7 @@ def test_simulator_topomap_loads_in_navigate_and_serve(tmp_path):
 
     from strnet.deploy.backend import TorchBackend
     from strnet.deploy.navigator import Navigator, NavigatorConfig
-    from strnet.deploy.server import PolicyServer
+    from strnet.deploy.navdp_server import PolicyServer
     from strnet.sim.topomap import read_topomap, write_topomap
     from test_deploy_support import tiny_policy
 

@@ -11,7 +11,7 @@ import torch
 from strnet.training.config import RunConfig, TrainConfig, apply_overrides, load_run_config
 from strnet.training.ema import EMA
 from strnet.training.optim import lr_factor
-from strnet.training.sampler import DistributedEpochSampler
+from strnet.training.epoch_sampler import DistributedEpochSampler
 
 REFERENCE = Path(__file__).resolve().parent / "data" / "reference_configs"
 

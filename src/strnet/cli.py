@@ -1,8 +1,9 @@
 """The `strnet` command line.
 
-Each area of the package contributes its sub-commands from its own `commands` module, which defines
-`register(subparsers)`; this file only collects them, so `import strnet.cli` stays fast and an area's
-heavy dependencies are imported when its command runs.
+Each area of the package contributes its sub-commands from a module named for them (`commands`, or
+`bench_command` / `eval_command` in evaluation), which defines `register(subparsers)`; this file only
+collects them, so `import strnet.cli` stays fast and an area's heavy dependencies are imported when
+its command runs.
 
 `main` is the one error boundary: an expected failure (a bad file, config, override or value, an
 existing output, an I/O error such as a full disk, a read-only folder or a port in use) prints one
@@ -73,10 +74,10 @@ def expected_error_message(error: BaseException) -> str | None:
 COMMAND_MODULES = [
     "strnet.models.commands",
     "strnet.sim.commands",
-    "strnet.evaluation.commands",
+    "strnet.evaluation.bench_command",
     "strnet.data.commands",
     "strnet.training.commands",
-    "strnet.evaluation.eval_commands",
+    "strnet.evaluation.eval_command",
     "strnet.deploy.commands",
     "strnet.quickstart",
 ]

@@ -33,7 +33,7 @@ _LAZY = {
     "draw_overlay": "strnet.deploy.overlay",
     "export_onnx": "strnet.deploy.onnx_export",
     "OnnxBackend": "strnet.deploy.onnx_backend",
-    "PolicyServer": "strnet.deploy.server",
+    "PolicyServer": "strnet.deploy.navdp_server",
 }
 
 __all__ = sorted(_LAZY)

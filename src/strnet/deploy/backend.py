@@ -4,7 +4,7 @@ The Navigator works on NumPy arrays and calls a backend for the five model queri
 factorisation (docs/design.md, "Public API"): `encode_observations`, `encode_goals`, `fuse`,
 `predict_distance`, `sample`; plus `encode` (their composition as the reference runs it, one batched
 call over stacked contexts) and `sample_reference` (the sampling as the reference runs it; `sample`
-uses strnet's CachedSampler, sampler.py, which computes the same trajectories faster).
+uses strnet's CachedSampler, cached_sampler.py, which computes the same trajectories faster).
 `OnnxBackend` (onnx_backend.py) has the same methods without PyTorch.
 """
 
@@ -101,7 +101,7 @@ class TorchBackend:
         self.sampler = None
         # The cached DDPM sampler; NaviBridger (no DDPM scheduler) samples through its own bridge sampler.
         if hasattr(policy, "noise_pred_net") and getattr(policy, "noise_scheduler", None) is not None:
-            from strnet.deploy.sampler import CachedSampler
+            from strnet.deploy.cached_sampler import CachedSampler
 
             self.sampler = CachedSampler(self.policy)
 

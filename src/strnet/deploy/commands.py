@@ -94,7 +94,7 @@ def _serve(args: argparse.Namespace) -> int:
 
     from strnet.deploy.navdp import NAVDP_ROBOT
     from strnet.deploy.ros_common import build_navigator
-    from strnet.deploy.server import PolicyServer, ServeOptions, ServerLimits
+    from strnet.deploy.navdp_server import PolicyServer, ServeOptions, ServerLimits
     from strnet.deploy.topomap import Topomap
 
     stop = args.stop_distance if args.stop_distance == "client" else _stop_distance(args.stop_distance)

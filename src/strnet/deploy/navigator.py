@@ -29,7 +29,7 @@ Reference semantics (visualnav-transformer `deployment/src/navigate.py`, `explor
 - "reference": the reference's single `encode` call on the context stacked once per candidate.
   Batched convolutions round differently from single-frame ones, so "reference" matches the other two
   to float tolerance (about 1e-5), not bit for bit.
-"cached" and "uncached" sample with the backend's `sample` (PyTorch: the CachedSampler of sampler.py,
+"cached" and "uncached" sample with the backend's `sample` (PyTorch: the CachedSampler of cached_sampler.py,
 FiLM biases once per control step), "reference" with `sample_reference` (the condition repeated per
 trajectory, as the reference runs it); the two agree to float rounding.
 """

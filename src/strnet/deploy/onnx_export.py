@@ -16,7 +16,7 @@ onnxruntime backend (onnx_backend.py) can sample without PyTorch. Each graph car
 `preprocessing` as JSON in its metadata (`strnet.preprocessing`), and its batch axis has a name
 that says what it counts (`DYNAMIC_AXES`: frames, batch, samples, timesteps). The EfficientNet trunks switch to
 plain swish first (`export_friendly`, numerically identical). ViNT's fusion has no mask input.
-The last two split the noise predictor as strnet's deployment sampler does (sampler.py): the FiLM
+The last two split the noise predictor as strnet's deployment sampler does (cached_sampler.py): the FiLM
 biases of the UNet's residual blocks once per control step, then the UNet with its 1-D convolutions
 as matrix products; the onnxruntime backend samples with them and keeps `noise_predictor` for
 `sample_reference`.
@@ -169,7 +169,7 @@ def _wrappers(policy):
     class BiasedNoisePredictor(nn.Module):
         def __init__(self) -> None:
             super().__init__()
-            from strnet.deploy.sampler import matmul_unet
+            from strnet.deploy.cached_sampler import matmul_unet
 
             self.unet = matmul_unet(policy.noise_pred_net)
 

@@ -42,7 +42,7 @@ from strnet.training.loggers import RunLogger
 from strnet.training.objectives import TrainingStep, build_objective
 from strnet.training.optim import build_optimizer, build_scheduler
 from strnet.training.rng import capture_rng_state, restore_rng_state, seed_everything
-from strnet.training.sampler import DistributedEpochSampler
+from strnet.training.epoch_sampler import DistributedEpochSampler
 from strnet.training.visualize import plot_samples
 
 

@@ -13,7 +13,7 @@ It computes what `NavPolicy.sample_from_cond` computes, with the same generator 
   torch 2.13 in favour of torch.compile / torch.export; on CPU, torch.compile takes tens of seconds
   to build and did not run faster than the trace, and an exported module runs eagerly.)
 `benchmarks/control_step.py` times it ("sample") against the reference sampler.
-The trajectories equal the reference sampler's to float rounding (tests/test_deploy_sampler.py).
+The trajectories equal the reference sampler's to float rounding (tests/test_deploy_cached_sampler.py).
 The traced graph shares the policy's parameters, so it always uses the current weights.
 """
 

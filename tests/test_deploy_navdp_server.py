@@ -18,7 +18,7 @@ import pytest
 from strnet.deploy.backend import TorchBackend
 from strnet.deploy.navdp import NAVDP_ROBOT, spline_trajectory
 from strnet.deploy.navigator import Navigator
-from strnet.deploy.server import PolicyServer, ServeOptions, ServerLimits, json_depth, navdp_config, parse_multipart
+from strnet.deploy.navdp_server import PolicyServer, ServeOptions, ServerLimits, json_depth, navdp_config, parse_multipart
 from strnet.deploy.topomap import Topomap
 from test_deploy_support import frames, one_thread, tiny_policy  # noqa: F401 (autouse fixture)
 
@@ -138,7 +138,7 @@ def test_navdp_client_end_to_end_equals_the_library(server):
 
 def test_colour_order_and_scale():
     """A red frame sent by NavDP's client reaches the model red; trajectories scale by max_v / frame_rate."""
-    from strnet.deploy.server import decode_bounded, swap_channels
+    from strnet.deploy.navdp_server import decode_bounded, swap_channels
 
     red = np.zeros((8, 8, 3), np.uint8)
     red[..., 0] = 255
@@ -219,7 +219,7 @@ def test_image_dimensions_refused_from_the_header(server):
         ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
         return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\x00" * 60001))
 
-    from strnet.deploy.server import RequestError, decode_bounded
+    from strnet.deploy.navdp_server import RequestError, decode_bounded
 
     started = time.perf_counter()
     for width, height in ((20000, 20000), (8000, 8000)):  # above and below Pillow's own bound

@@ -1,4 +1,4 @@
-"""The deployment sampler computes what the policy's reference sampler computes (deploy/sampler.py)."""
+"""The deployment sampler computes what the policy's reference sampler computes (deploy/cached_sampler.py)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import pytest
 import torch
 from torch import nn
 
-from strnet.deploy.sampler import CachedSampler, MatmulConv1d, matmul_unet
+from strnet.deploy.cached_sampler import CachedSampler, MatmulConv1d, matmul_unet
 from test_deploy_support import one_thread, tiny_policy  # noqa: F401 (autouse fixture)
 
 
