@@ -6,6 +6,10 @@ Every command that writes a file or a folder goes through here:
   over the destination; readers see the old file or the new one, never half of one. The file gets
   the mode a plain `open()` would give (0666 minus the user's umask, 0644 typically), not the 0600
   of a temporary file.
+* `atomic_file`: the same for a writer that needs a path (a video encoder, a memory map, `np.savez`):
+  it writes the yielded temporary path, which is renamed over the destination when the block completes
+  and removed when it fails.
+* `replace_dir`: a complete temporary folder renamed to its final name, swapping out a previous one.
 * `refuse_existing`: the one check "this output exists; pass --overwrite" (a missing path or an
   empty folder is fine).
 * `staged_dir`: a folder is written as a hidden temporary sibling `.NAME.partial-PID` and renamed to
@@ -83,6 +87,36 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     return atomic_write_bytes(path, text.encode())
 
 
+@contextlib.contextmanager
+def atomic_file(path: str | os.PathLike, suffix: str = ".tmp") -> Iterator[Path]:
+    """Yield a temporary path next to `path` to write; rename it over `path` when the block completes.
+
+    On an exception the temporary file is removed and `path` is left as it was. `suffix` ends the
+    temporary name (`np.save` and video encoders pick their format from it).
+    """
+    path = Path(path)
+    temp = path.with_name(f".{path.name}.{os.getpid()}{suffix}")
+    try:
+        yield temp
+        os.replace(temp, path)
+    finally:
+        temp.unlink(missing_ok=True)
+
+
+def replace_dir(temp: str | os.PathLike, final: str | os.PathLike, old: str | os.PathLike | None = None) -> Path:
+    """Rename the complete folder `temp` to `final`; a previous `final` is first renamed to `old` (a
+    hidden sibling by default, one the writer's stale-temporary cleanup finds), then deleted."""
+    temp, final = Path(temp), Path(final)
+    if final.is_dir() or final.exists():
+        old = Path(old) if old is not None else final.parent / f".{final.name}{PARTIAL_INFIX}old-{os.getpid()}"
+        os.replace(final, old)
+        os.replace(temp, final)
+        shutil.rmtree(old, ignore_errors=True) if old.is_dir() else old.unlink(missing_ok=True)
+    else:
+        os.replace(temp, final)
+    return final
+
+
 def is_nonempty(path: str | os.PathLike) -> bool:
     """Whether `path` is a file, or a folder with anything in it."""
     path = Path(path)
@@ -129,13 +163,7 @@ def staged_dir(final: str | os.PathLike, overwrite: bool = False, hint: str = "p
         raise name_os_error(error, final, replace=True) from error
     try:
         yield temp
-        if final.is_dir() or final.exists():
-            old = final.parent / f".{final.name}{PARTIAL_INFIX}old-{os.getpid()}"
-            os.replace(final, old)
-            os.replace(temp, final)
-            shutil.rmtree(old, ignore_errors=True) if old.is_dir() else old.unlink(missing_ok=True)
-        else:
-            os.replace(temp, final)
+        replace_dir(temp, final)
     except BaseException as error:
         shutil.rmtree(temp, ignore_errors=True)
         if isinstance(error, OSError):

@@ -16,6 +16,8 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from strnet.outputs import atomic_write_text
+
 LEDGER_DIR = ".strnet_convert"
 
 
@@ -89,6 +91,4 @@ class Ledger:
             "trajectories": trajectories,
             "skipped": skipped,
         }
-        temp = path.with_name(f".{path.name}.tmp")
-        temp.write_text(json.dumps(entry, indent=1))
-        os.replace(temp, path)
+        atomic_write_text(path, json.dumps(entry, indent=1))

@@ -23,6 +23,7 @@ import numpy as np
 from strnet.data.image import load_frame
 from strnet.data.index import TrajectoryTable, cache_key, trajectory_fingerprints
 from strnet.data.trajectory import frame_path
+from strnet.outputs import atomic_file
 
 # Bump when preprocessing changes (crop rule, resize filter) so old caches are not reused.
 FRAME_FORMAT_VERSION = 1
@@ -95,8 +96,8 @@ class MemmapFrames:
         path = Path(cache_dir) / f"frames-{width}x{height}-{key}.npy"
         if not path.is_file():
             path.parent.mkdir(parents=True, exist_ok=True)
-            temp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-            try:
+            # A half-written cache must never be found under the final name.
+            with atomic_file(path) as temp:
                 array = np.lib.format.open_memmap(temp, mode="w+", dtype=np.uint8, shape=(table.num_frames, height, width, 3))
                 bar = tqdm(total=table.num_frames, desc=f"caching frames of {data_folder.name}", unit="frame", disable=not progress)
                 with bar:
@@ -107,11 +108,6 @@ class MemmapFrames:
                         bar.update(table.length(traj))
                 array.flush()
                 del array  # close the map before the rename
-                os.replace(temp, path)
-            except BaseException:
-                # A half-written cache must never be found under the final name.
-                temp.unlink(missing_ok=True)
-                raise
             if log is not None:
                 log(f"wrote frame cache {path}")
         return cls(path, table)

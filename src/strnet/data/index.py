@@ -29,6 +29,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from strnet.data.trajectory import TRAJ_DATA_FILE, TrajectoryPoses, read_poses
+from strnet.outputs import atomic_file
 
 INDEX_FORMAT_VERSION = 2
 
@@ -192,8 +193,7 @@ def load_or_build_index(
     rows = build_rows(table, **params)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        temp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        with open(temp, "wb") as handle:
+        with atomic_file(path) as temp, open(temp, "wb") as handle:
             np.savez(
                 handle,
                 names=np.array(table.names, dtype=str),
@@ -202,7 +202,6 @@ def load_or_build_index(
                 yaw=table.yaw,
                 rows=rows,
             )
-        os.replace(temp, path)
         if log is not None:
             log(f"wrote sample index cache {path}")
     return SampleIndex(table, rows), path

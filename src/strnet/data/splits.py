@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from strnet.data.trajectory import list_trajectories
+from strnet.outputs import atomic_write_text
 
 TRAJ_NAMES_FILE = "traj_names.txt"
 
@@ -70,8 +71,6 @@ def write_split(
     for split, members in (("train", train), ("test", test)):
         folder = Path(split_dir) / dataset_name / split
         folder.mkdir(parents=True, exist_ok=True)
-        temp = folder / f".{TRAJ_NAMES_FILE}.tmp"
-        temp.write_text("".join(f"{name}\n" for name in members))
-        os.replace(temp, folder / TRAJ_NAMES_FILE)
+        atomic_write_text(folder / TRAJ_NAMES_FILE, "".join(f"{name}\n" for name in members))
         folders[split] = folder
     return folders

@@ -26,6 +26,7 @@ from typing import Iterable
 import numpy as np
 
 from strnet.data.array_pickle import load_array_pickle
+from strnet.outputs import replace_dir
 
 TRAJ_DATA_FILE = "traj_data.pkl"
 _TEMP_PREFIX = ".tmp-"
@@ -170,7 +171,7 @@ def write_trajectory(
         shutil.rmtree(temp)
         raise ValueError(f"trajectory {name}: {count} frames but {position.shape[0]} poses; they must match")
     write_poses(temp, position, yaw)
-    os.replace(temp, final)
+    replace_dir(temp, final)
     return final
 
 

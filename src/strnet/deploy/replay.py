@@ -22,6 +22,8 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
+from strnet.outputs import atomic_file
+
 _FRAME_NAME = re.compile(r"^(\d+)\.(png|jpg|jpeg)$", re.IGNORECASE)
 BAG_SUFFIXES = (".bag", ".mcap", ".db3")
 # `--video` choice -> the containers written.
@@ -76,20 +78,15 @@ def write_mp4(images: Sequence[np.ndarray], path: Path, fps: float, crf: int = 2
         raise ValueError(f"{path}: no frames to encode")
     height, width = images[0].shape[:2]
     pad = ((0, height % 2), (0, width % 2), (0, 0))
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        with av.open(str(tmp), mode="w", format="mp4") as container:
-            stream = container.add_stream("libx264", rate=Fraction(fps).limit_denominator(1001), options={"crf": str(crf)})
-            stream.width, stream.height, stream.pix_fmt = width + width % 2, height + height % 2, "yuv420p"
-            for i, image in enumerate(images):
-                if image.shape != (height, width, 3) or image.dtype != np.uint8:
-                    raise ValueError(f"{path}: frame {i} is {image.dtype} {image.shape}; the video is uint8 {(height, width, 3)}")
-                frame = av.VideoFrame.from_ndarray(np.pad(image, pad, mode="edge"), format="rgb24")
-                container.mux(stream.encode(frame))
-            container.mux(stream.encode())  # flush the encoder's delayed frames
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with atomic_file(path) as tmp, av.open(str(tmp), mode="w", format="mp4") as container:
+        stream = container.add_stream("libx264", rate=Fraction(fps).limit_denominator(1001), options={"crf": str(crf)})
+        stream.width, stream.height, stream.pix_fmt = width + width % 2, height + height % 2, "yuv420p"
+        for i, image in enumerate(images):
+            if image.shape != (height, width, 3) or image.dtype != np.uint8:
+                raise ValueError(f"{path}: frame {i} is {image.dtype} {image.shape}; the video is uint8 {(height, width, 3)}")
+            frame = av.VideoFrame.from_ndarray(np.pad(image, pad, mode="edge"), format="rgb24")
+            container.mux(stream.encode(frame))
+        container.mux(stream.encode())  # flush the encoder's delayed frames
     return path
 
 

@@ -25,6 +25,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from strnet.outputs import atomic_write_text
+
 METADATA_FILE = "topomap.yaml"
 _IMAGE_NAME = re.compile(r"^(\d+)\.(png|jpg|jpeg)$", re.IGNORECASE)
 
@@ -224,9 +226,7 @@ class Topomap:
             "timestamps": None if self.timestamps is None else self.timestamps.round(6).tolist(),
             "provenance": self.provenance,
         }
-        tmp = folder / f".{METADATA_FILE}.tmp"
-        tmp.write_text(yaml.safe_dump(metadata, sort_keys=False))
-        os.replace(tmp, folder / METADATA_FILE)
+        atomic_write_text(folder / METADATA_FILE, yaml.safe_dump(metadata, sort_keys=False))
         return folder
 
     @classmethod

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from strnet.outputs import replace_dir
 from strnet.sim.expert import NoiseConfig
 from strnet.sim.seeds import check_data_seed
 
@@ -129,9 +130,7 @@ def _run_scenes(config: GenerateConfig, scene_indices: list[int]) -> list[dict]:
             poses = np.stack(poses)
             with open(partial / "traj_data.pkl", "wb") as f:
                 pickle.dump({"position": poses[:, :2].astype(np.float64), "yaw": poses[:, 2].astype(np.float64)}, f)
-            if (root / traj).exists():  # an earlier dataset's trajectory, replaced as a whole
-                shutil.rmtree(root / traj)
-            partial.rename(root / traj)
+            replace_dir(partial, root / traj)  # an earlier dataset's trajectory is replaced as a whole
             steps = np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1)
             results.append({"traj": traj, "frames": len(frames), "distance_sum": float(steps.sum()),
                             "intervals": len(steps), "outcome": outcome, "excursions": driver.excursions})

@@ -27,6 +27,8 @@ from typing import Any, Mapping
 
 import torch
 
+from strnet.outputs import replace_dir
+
 CHECKPOINTS_DIR = "checkpoints"
 CONFIG_FILE = "config.yaml"
 MODEL_FILE = "model.safetensors"
@@ -104,14 +106,8 @@ def save_checkpoint(
 
         shutil.rmtree(temp, ignore_errors=True)
         raise name_os_error(error, final, replace=True) from error
-    if final.exists():
-        # The same step saved again (a resumed run that stopped at its checkpoint): swap the folders.
-        old = root / f"{TEMP_PREFIX}old-{final.name}-{os.getpid()}"
-        os.replace(final, old)
-        os.replace(temp, final)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(temp, final)
+    # The same step saved again (a resumed run that stopped at its checkpoint) swaps the folders.
+    replace_dir(temp, final, old=root / f"{TEMP_PREFIX}old-{final.name}-{os.getpid()}")
     _fsync_dir(root)
     for older in list_checkpoints(run_dir)[:-keep]:
         shutil.rmtree(older, ignore_errors=True)
