@@ -1,0 +1,56 @@
+"""The batched benchmark runner: several episodes at once in worker processes with batched policy
+calls gives the sequential runner's per-episode records (metrics, outcome, trajectory) for the same seeds."""
+
+import dataclasses
+
+import pytest
+import torch
+
+import strnet
+from strnet.evaluation.agents import AGENTS
+from strnet.evaluation.batched_runner import build_agents, run_tasks_batched
+from strnet.evaluation.policy_agent import NavigationConfig, PolicyAgent
+from strnet.evaluation.runner import run_tasks
+from strnet.evaluation.tasks import build_task
+from strnet.sim.env import NavSim, SimConfig
+
+TIMINGS = ("agent_time_s", "sim_time_s")
+CONFIG = SimConfig(image_size=(32, 32))
+
+
+def short(name, env, episodes):
+    # A short time limit keeps untrained policies' episodes brief.
+    return dataclasses.replace(build_task(name, env, episodes=episodes), min_time_s=3.0, time_factor=1.05)
+
+
+def same_records(sequential, batched):
+    assert len(sequential) == len(batched)
+    for a, b in zip(sequential, batched):
+        a = {k: v for k, v in a.items() if k not in TIMINGS}
+        b = {k: v for k, v in b.items() if k not in TIMINGS}
+        assert a == b, (a["task"], a["episode"], {k: (a[k], b[k]) for k in a if a[k] != b[k]})
+
+
+def test_batched_expert_equals_sequential():
+    tasks = [short("basic", "indoor", 2), short("noisy_subgoal", "outdoor", 1)]
+    sequential = run_tasks(NavSim(CONFIG, render=True), AGENTS.build("expert"), tasks, progress=False)
+    agents, _, batcher = build_agents("expert", 2)
+    assert batcher is None
+    seen = []
+    batched = run_tasks_batched(agents, tasks, CONFIG, on_record=seen.append, progress=False)
+    same_records(sequential, batched)
+    assert [(r["task"], r["episode"]) for r in seen] == [(r["task"], r["episode"]) for r in sequential]
+
+
+@pytest.mark.parametrize("arch,extra", [("strnet", dict(gnn_layers=1, K_list=[8])), ("nomad", {})])
+def test_batched_policy_equals_sequential(arch, extra):
+    torch.manual_seed(0)
+    policy = strnet.build_policy(arch, image_size=[32, 32], context_size=2, obs_encoder="convnet-small",
+                                 trunk_norm="batch", **extra).eval()
+    tasks = [short("basic", "indoor", 2), short("noisy_subgoal", "outdoor", 1)]
+    agent = PolicyAgent(policy, NavigationConfig(num_samples=2))
+    sequential = run_tasks(NavSim(CONFIG, render=True), agent, tasks, progress=False)
+    agents, _, batcher = build_agents("tiny", 3, num_samples=2, policy=policy)
+    batched = run_tasks_batched(agents, tasks, CONFIG, batcher=batcher, progress=False)
+    same_records(sequential, batched)
+    assert batcher.queries > batcher.calls  # queries of several episodes were answered together
