@@ -1,4 +1,4 @@
-"""Shared test helpers: test threads, test data, and the optional large golden files.
+"""Shared fixtures: test threads, test data, and the optional large golden files (helpers: tests/helpers).
 
 The golden fixtures the suite needs ship with the package (`strnet/models/golden_fixtures`, read by
 `strnet.models.golden`). The large first-round golden files (full weights and images) are an optional
@@ -68,3 +68,17 @@ def golden_case():
         return cache[name]
 
     return load
+
+
+@pytest.fixture(scope="module")
+def one_thread():
+    """Run a test module's torch work on one thread (`pytestmark = pytest.mark.usefixtures("one_thread")`).
+
+    On the shared 2-core CI box several test processes run at once, and PyTorch's intra-op threads
+    oversubscribe the cores: single-frame inference gets ~100x slower. One thread is stable, whatever
+    STRNET_TEST_THREADS sets for the other modules.
+    """
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from test_deploy_support import save_checkpoint, tiny_policy
+from helpers.deploy import save_checkpoint, tiny_policy
 
 from strnet.cli import main
 from strnet.evaluation.localisation import nearest_node
@@ -24,6 +24,7 @@ def sim():
     return NavSim(SimConfig(image_size=(32, 32)), render=True)
 
 
+@pytest.mark.slow
 def test_oracle_agent_follows_the_true_closest_node(sim):
     agent = PolicyAgent(tiny_policy("nomad"), NavigationConfig(num_samples=2, localisation="oracle"))
     assert agent.privileged and agent.localisation == "oracle"
@@ -68,6 +69,7 @@ def test_navigation_config_rejects_an_unknown_mode():
         NavigationConfig(localisation="gps")
 
 
+@pytest.mark.slow
 def test_bench_cli_oracle_end_to_end(tmp_path):
     checkpoint = save_checkpoint(tiny_policy("strnet"), tmp_path / "policy")
     out = tmp_path / "bench"

@@ -33,6 +33,7 @@ def test_expert_succeeds(sim, task, env):
         assert 0.0 < record["spl"] <= 1.0
 
 
+@pytest.mark.slow
 def test_same_seed_same_metrics(sim):
     spec = build_task("adaptation", "indoor")
     keys = ("success", "failure", "steps", "collisions", "path_length", "spl", "final_distance", "trajectory")

@@ -15,7 +15,7 @@ import stat
 import pytest
 import torch
 
-from test_train_helpers import tiny_config, write_tiny_dataset, write_yaml
+from helpers.training import tiny_config, write_tiny_dataset, write_yaml
 
 from strnet import cli
 from strnet.training import checkpoint as ckpt

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from strnet.cli import main
 
 
@@ -19,6 +21,7 @@ def test_models_table_counts(capsys):
     assert {"nomad, no history", "strnet, neither module"} <= set(rows)
 
 
+@pytest.mark.slow
 def test_models_table_prints_timing(capsys):
     assert main(["models", "--repeats", "1"]) == 0
     out = capsys.readouterr().out
@@ -26,6 +29,7 @@ def test_models_table_prints_timing(capsys):
     assert "control step (ms)" in out
 
 
+@pytest.mark.slow
 def test_models_selftest_checks_every_shipped_fixture(capsys):
     assert main(["models", "--selftest"]) == 0
     out = capsys.readouterr().out

@@ -8,8 +8,10 @@ import pytest
 import torch
 import yaml
 
-from strnet.deploy.backend import load_policy
-from test_deploy_support import one_thread, save_checkpoint, tiny_policy  # noqa: F401 (autouse fixture)
+from strnet.loading import load_policy
+from helpers.deploy import save_checkpoint, tiny_policy
+
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest.py: torch on one thread in this module
 
 
 def test_training_run_folder_keeps_every_weight(tmp_path):

@@ -7,7 +7,9 @@ import torch
 from torch import nn
 
 from strnet.deploy.cached_sampler import CachedSampler, MatmulConv1d, matmul_unet
-from test_deploy_support import one_thread, tiny_policy  # noqa: F401 (autouse fixture)
+from helpers.deploy import tiny_policy
+
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest.py: torch on one thread in this module
 
 
 @pytest.mark.parametrize("kernel, stride, padding", [(1, 1, 0), (3, 1, 1), (5, 1, 2), (3, 2, 1), (4, 1, 0)])

@@ -20,7 +20,9 @@ from strnet.deploy.navdp import NAVDP_ROBOT, spline_trajectory
 from strnet.deploy.navigator import Navigator
 from strnet.deploy.navdp_server import PolicyServer, ServeOptions, ServerLimits, json_depth, navdp_config, parse_multipart
 from strnet.deploy.topomap import Topomap
-from test_deploy_support import frames, one_thread, tiny_policy  # noqa: F401 (autouse fixture)
+from helpers.deploy import frames, tiny_policy
+
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest.py: torch on one thread in this module
 
 
 def _encode(image: np.ndarray, fmt: str = "JPEG") -> bytes:
@@ -274,6 +276,7 @@ print(worst)
 """
 
 
+@pytest.mark.slow
 def test_health_answers_within_100_ms_under_load():
     """One huge batch and three busy clients: /health answers within 100 ms throughout.
 
@@ -341,13 +344,14 @@ def test_health_answers_within_100_ms_under_load():
         httpd.server_close()
 
 
+@pytest.mark.slow
 def test_strnet_serve_cli_defaults_are_navdp(tmp_path):
     """`strnet serve CKPT` (the real CLI) starts with NavDP's defaults and a flag changes them."""
     import os
     import subprocess
     import sys
 
-    from test_deploy_support import save_checkpoint
+    from helpers.deploy import save_checkpoint
 
     checkpoint = save_checkpoint(tiny_policy("nomad"), tmp_path / "ckpt")
     robot = tmp_path / "robot.yaml"

@@ -9,7 +9,9 @@ from strnet.deploy.backend import TorchBackend
 from strnet.deploy.navigator import Navigator, NavigatorConfig
 from strnet.deploy.robot_config import RobotConfig
 from strnet.deploy.topomap import Topomap
-from test_deploy_support import frames, one_thread, tiny_policy  # noqa: F401 (autouse fixture)
+from helpers.deploy import frames, tiny_policy
+
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest.py: torch on one thread in this module
 
 
 def _run(arch: str, mode: str, goal, steps: int = 4, seed: int = 7):

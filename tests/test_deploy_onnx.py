@@ -8,12 +8,16 @@ import numpy as np
 import pytest
 import torch
 
-from strnet.deploy.backend import TorchBackend, load_policy
+from strnet.deploy.backend import TorchBackend
 from strnet.deploy.navigator import Navigator, NavigatorConfig
 from strnet.deploy.onnx_backend import OnnxBackend
 from strnet.deploy.onnx_export import example_inputs
 from strnet.deploy.topomap import Topomap
-from test_deploy_support import frames, one_thread, save_checkpoint  # noqa: F401 (autouse fixture)
+from strnet.loading import load_policy
+
+from helpers.deploy import frames, save_checkpoint
+
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest.py: torch on one thread in this module
 
 # STRNet at its real token size (D = 256 = 16 x 16) with a small UNet, so the graph blocks are the paper's.
 CONFIG = dict(encoding_size=256, down_dims=[16, 32], image_size=[32, 32], context_size=2)
@@ -31,6 +35,7 @@ def exported(tmp_path_factory):
     return load_policy(checkpoint), OnnxBackend(root / "graphs")
 
 
+@pytest.mark.slow
 def test_every_graph_matches_torch(exported):
     policy, backend = exported
     calls = {

@@ -10,7 +10,9 @@ import pytest
 
 from strnet.cli import main
 from strnet.deploy.topomap import Topomap
-from test_deploy_support import frames, one_thread, save_checkpoint, tiny_policy  # noqa: F401 (autouse fixture)
+from helpers.deploy import frames, save_checkpoint, tiny_policy
+
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest.py: torch on one thread in this module
 
 
 def test_navigate_replay_writes_overlays(tmp_path):
@@ -103,7 +105,7 @@ def test_topomap_and_replay_from_a_bag(tmp_path, capsys, fmt, image_topic, odom_
     import yaml
     from PIL import Image
 
-    from test_data_rosbag import HEADING, _message_of_frame, recording, write_bag
+    from helpers.rosbag import HEADING, message_of_frame, recording, write_bag
 
     # 2 s of driving straight at 0.5 m/s, odometry and images at 20 Hz (messages k = 0..39). Sampled
     # at 4 Hz the route is messages 5, 10, ..., 35: 7 frames 0.125 m apart.
@@ -120,7 +122,7 @@ def test_topomap_and_replay_from_a_bag(tmp_path, capsys, fmt, image_topic, odom_
     assert meta["timestamps"] == [0.0, 0.5, 1.0, 1.5] and meta["image_size"] == [32, 24]
     for node, k in enumerate(messages):
         # Each node shows the image recorded with its odometry (written 1 ms after it, so k - 1 or k).
-        assert _message_of_frame(np.asarray(Image.open(tmp_path / "map" / f"{node}.png")), recording(40)) in (k - 1, k)
+        assert message_of_frame(np.asarray(Image.open(tmp_path / "map" / f"{node}.png")), recording(40)) in (k - 1, k)
 
     checkpoint = save_checkpoint(tiny_policy("strnet"), tmp_path / "ckpt")
     navigate = ["navigate", "--checkpoint", str(checkpoint), "--replay", str(bag), "--topomap", str(tmp_path / "map"),
@@ -152,7 +154,7 @@ def test_topomap_and_replay_from_a_bag_without_odometry(tmp_path):
     pytest.importorskip("rosbags")
     import yaml
 
-    from test_data_rosbag import write_bag
+    from helpers.rosbag import write_bag
 
     # Images alone at 20 Hz (messages k = 0..39): sampled at the robot's 4 Hz from their timestamps,
     # messages 5, 10, ..., 35, as with odometry; the topomap has no poses.

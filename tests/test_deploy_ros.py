@@ -23,7 +23,9 @@ from strnet.deploy.navigator import Navigator, NavigatorConfig
 from strnet.deploy.pd_controller import pd_command
 from strnet.deploy.robot_config import RobotConfig
 from strnet.deploy.ros_common import NavigationNodeCore, NodeParams, image_payload_to_rgb, rgb_to_image_payload, waypoint_data
-from test_deploy_support import frames, one_thread, save_checkpoint, tiny_policy  # noqa: F401 (autouse fixture)
+from helpers.deploy import frames, save_checkpoint, tiny_policy
+
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest.py: torch on one thread in this module
 
 DIST_PACKAGES = "/usr/lib/python3/dist-packages"
 
@@ -99,6 +101,7 @@ def _wait_for_port(port: int, process: subprocess.Popen, timeout: float = 60.0) 
     raise AssertionError(f"rosmaster did not listen on port {port} within {timeout} s")
 
 
+@pytest.mark.slow
 def test_ros1_node_against_real_master(tmp_path):
     if DIST_PACKAGES not in sys.path:
         sys.path.append(DIST_PACKAGES)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from strnet.deploy.topomap import Topomap, select_nodes
-from test_deploy_support import frames
+from helpers.deploy import frames
 
 
 def test_select_nodes_by_frames_time_and_distance():
@@ -65,7 +65,7 @@ def test_from_gnm_trajectory_and_cli(tmp_path):
 
 def test_from_ros2_bag_default_spacing(tmp_path):
     pytest.importorskip("rosbags")
-    from test_data_rosbag import HEADING, write_bag
+    from helpers.rosbag import HEADING, write_bag
 
     bag = tmp_path / "run"
     rec = write_bag(bag, "sqlite3", "/usb_cam/image_raw", "/odom", image_kind="rgb8", n=40)
@@ -83,7 +83,7 @@ def test_from_ros2_bag_default_spacing(tmp_path):
 
 def test_from_bag_uses_the_real_sample_times(tmp_path):
     pytest.importorskip("rosbags")
-    from test_data_rosbag import write_bag
+    from helpers.rosbag import write_bag
 
     # Odometry at 7 Hz sampled at 4 Hz: a sample is due 0.25 s after the last one, so every second
     # message (0.2857 s apart) is taken: messages 2, 4, ..., 38. Timestamps 0.25 s apart would put the
@@ -103,7 +103,7 @@ def test_from_bag_without_odometry(tmp_path, capsys):
     import yaml
 
     from strnet.cli import main
-    from test_data_rosbag import _message_of_frame, write_bag
+    from helpers.rosbag import message_of_frame, write_bag
 
     # Images alone at 20 Hz (1 ms after the odometry times of the other tests): sampled at 4 Hz from
     # their own timestamps, messages 5, 10, ..., 35; one node a second by default.
@@ -112,7 +112,7 @@ def test_from_bag_without_odometry(tmp_path, capsys):
     topomap = Topomap.from_bag(bag)
     assert topomap.poses is None and topomap.spacing == {"every_s": 1.0, "frames": [0, 4, 6]}
     np.testing.assert_allclose(topomap.timestamps, [0.0, 1.0, 1.5])
-    assert [_message_of_frame(image, rec) for image in topomap.images] == [5, 25, 35]
+    assert [message_of_frame(image, rec) for image in topomap.images] == [5, 25, 35]
     assert topomap.provenance == {
         "image_topic": "/fisheye_image/compressed", "odom_topic": None, "ang_offset": 0.0, "rate": 4.0,
         "poses": "unknown: the bag has no odometry",
@@ -141,7 +141,7 @@ def test_from_bag_applies_the_preset_yaw_offset(tmp_path):
     import yaml
 
     from strnet.cli import main
-    from test_data_rosbag import HEADING, write_bag
+    from helpers.rosbag import HEADING, write_bag
 
     # TartanDrive's odometry yaw is a quarter turn behind the heading; its preset adds pi/2, found from
     # its topics, from explicit topics that are its topics, or from --preset.
@@ -168,7 +168,7 @@ def test_simulator_topomap_loads_in_navigate_and_serve(tmp_path):
     from strnet.deploy.navigator import Navigator, NavigatorConfig
     from strnet.deploy.navdp_server import PolicyServer
     from strnet.sim.topomap import read_topomap, write_topomap
-    from test_deploy_support import tiny_policy
+    from helpers.deploy import tiny_policy
 
     route = frames(3, seed=7)
     poses = np.array([[0.0, 0.0, 0.0], [1.0, 0.5, 0.3], [2.0, 1.0, np.float32(0.6)]])

@@ -11,7 +11,7 @@ import pytest
 import torch
 from torch import nn
 
-from test_train_helpers import run_cli, tiny_config, write_tiny_dataset
+from helpers.training import run_cli, tiny_config, write_tiny_dataset
 
 import strnet
 from strnet.evaluation.localisation import (
@@ -185,6 +185,7 @@ def test_real_policies_match_their_unfactorised_distance(tiny_split, arch):
     assert not policy.training
 
 
+@pytest.mark.slow
 def test_eval_cli_reports_localisation(tiny_split):
     from strnet.training.config import RunConfig
     from strnet.training.trainer import train

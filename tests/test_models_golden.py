@@ -156,6 +156,7 @@ def test_sample_from_cond_reproduces_trace_from_seed(golden_case, arch):
     torch.testing.assert_close(waypoints[0], trace["trace.waypoints"], **TOL)
 
 
+@pytest.mark.slow
 def test_selftest_passes_and_catches_a_wrong_weight(golden_case):
     results = golden.selftest(load=golden_case)  # the cached policies: each fixture is loaded once per session
     assert sorted(results) == SHIPPED

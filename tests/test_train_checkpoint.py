@@ -19,7 +19,7 @@ import time
 import pytest
 import torch
 
-from test_train_helpers import REPO, run_cli, tiny_config, write_tiny_dataset
+from helpers.training import REPO, run_cli, tiny_config, write_tiny_dataset
 
 from strnet.training import checkpoint as ckpt
 from strnet.training.config import RunConfig
@@ -58,6 +58,7 @@ def _check_latest(run_dir):
     return step
 
 
+@pytest.mark.slow
 def test_sigkill_never_leaves_an_unloadable_checkpoint(tmp_path):
     run_dir = tmp_path / "run"
     env = {**os.environ, "PYTHONPATH": str(REPO / "src") + os.pathsep + os.environ.get("PYTHONPATH", "")}
@@ -88,9 +89,10 @@ def trained_run(tmp_path_factory):
     return root, run
 
 
+@pytest.mark.slow
 def test_export_official_writes_the_ema_weights(trained_run):
     import strnet
-    from strnet.training.export import load_trained_policy
+    from strnet.loading import load_policy
 
     root, run = trained_run
     out = root / "nomad_ema.pth"
@@ -99,10 +101,11 @@ def test_export_official_writes_the_ema_weights(trained_run):
     ema = ckpt.load_checkpoint(run)["ema"]
     state = exported.state_dict()
     assert all(torch.equal(state[k], v) for k, v in ema.items())
-    live, info = load_trained_policy(run, ema=False)
+    info = load_policy(run, ema=False).checkpoint_info
     assert info["weights"] == "model" and info["step"] == 2
 
 
+@pytest.mark.slow
 def test_eval_writes_json_and_table(trained_run):
     root, run = trained_run
     out = root / "eval.json"

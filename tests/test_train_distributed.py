@@ -17,13 +17,14 @@ from pathlib import Path
 import pytest
 import torch
 
-from test_train_helpers import run_cli, tiny_config, train_rows, write_tiny_dataset, write_yaml
+from helpers.training import run_cli, tiny_config, train_rows, write_tiny_dataset, write_yaml
 
 from strnet.training import checkpoint as ckpt
 
 TORCHRUN = Path(sys.executable).with_name("torchrun")
 
 
+@pytest.mark.slow
 def test_two_process_run_matches_one_process(tmp_path):
     data = write_tiny_dataset(tmp_path, num_trajectories=5, length=16, train_frac=0.6)
     steps = 5  # crosses the epoch boundary (3 steps per epoch)

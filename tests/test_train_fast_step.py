@@ -17,7 +17,7 @@ from __future__ import annotations
 import pytest
 import torch
 import torch.nn.functional as F
-from test_train_helpers import tiny_config
+from helpers.training import tiny_config
 
 from strnet.models.efficientnet import EfficientNetTrunk, depthwise_conv_as_matmul, tap_index
 from strnet.models.policy import build_policy_from_config

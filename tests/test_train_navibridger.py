@@ -13,7 +13,7 @@ from __future__ import annotations
 import pytest
 import torch
 from conftest import TEST_DATA
-from test_train_helpers import tiny_config, val_rows, write_tiny_dataset
+from helpers.training import tiny_config, val_rows, write_tiny_dataset
 
 from strnet.training.config import RunConfig, load_run_config
 from strnet.training.objectives import direction_category
@@ -57,3 +57,34 @@ def test_direction_category_bins_the_last_waypoint():
     waypoints = torch.zeros(6, 8, 2)
     waypoints[:, -1] = ends
     assert direction_category(waypoints, ranges).tolist() == [0, 1, 2, 3, 4, 4]
+
+
+@pytest.mark.parametrize("model_type, extra", [
+    ("navibridge", {"prior_policy": "handcraft", "obs_encoder": "convnet-small", "alpha": 1e-2}),
+    ("cvae", {"train_params": {"batch_size": 4, "lr": 1e-3}}),
+], ids=["bridge-handcraft", "cvae-prior"])
+def test_resume_is_exact(model_type, extra, tmp_path):
+    """N steps straight == N/2 steps, then `strnet train --resume` (atol 0), as tests/test_train_resume.py checks for
+    NoMaD: here the bridge's draws (sigma, bridge noise, the handcraft prior's per-sample seed, the states head) and
+    the cVAE prior's KL annealing count must all come back from the checkpoint."""
+    from helpers.training import run_cli, train_rows, write_yaml
+
+    from strnet.training import checkpoint as ckpt
+
+    data = write_tiny_dataset(tmp_path, num_trajectories=5, length=16, train_frac=0.6)
+    steps = 6
+    config = write_yaml(tmp_path / "run.yaml", tiny_config(model_type, data, max_steps=steps, checkpoint_every=3, **extra))
+    straight, resumed = tmp_path / "straight", tmp_path / "resumed"
+    run_cli(["train", "-c", str(config), "--run-dir", str(straight)])
+    run_cli(["train", "-c", str(config), "--run-dir", str(resumed), "--stop-after", str(steps // 2)])
+    run_cli(["train", "--resume", str(resumed)])
+    a, b = ckpt.load_checkpoint(straight), ckpt.load_checkpoint(resumed)
+    assert a["folder"].name == b["folder"].name == ckpt.checkpoint_name(steps)
+    for part in ("model", "ema"):
+        assert a[part].keys() == b[part].keys()
+        for key in a[part]:
+            assert torch.equal(a[part][key], b[part][key]), f"{part} {key} differs after resume"
+    assert torch.equal(a["state"]["draw_generator"], b["state"]["draw_generator"])
+    assert train_rows(straight) == train_rows(resumed) and sorted(train_rows(resumed)) == list(range(1, steps + 1))
+    if model_type == "cvae":
+        assert int(b["model"]["loss_calls"]) == steps

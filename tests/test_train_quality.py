@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import pytest
 
-from test_train_helpers import tiny_config, val_rows, write_tiny_dataset
+from helpers.training import tiny_config, val_rows, write_tiny_dataset
 
 from strnet.training.config import RunConfig
 from strnet.training.trainer import train

@@ -7,15 +7,17 @@ the schedule and the EMA.
 
 from __future__ import annotations
 
+import pytest
 import torch
 
-from test_train_helpers import run_cli, tiny_config, train_rows, write_tiny_dataset, write_yaml
+from helpers.training import run_cli, tiny_config, train_rows, write_tiny_dataset, write_yaml
 
 from strnet.training import checkpoint as ckpt
 from strnet.training.config import RunConfig
 from strnet.training.trainer import train
 
 
+@pytest.mark.slow
 def test_resume_is_exact(tmp_path):
     # 5 short trajectories: 3 train (15 samples -> 3 steps per epoch at batch 4), 2 test.
     data = write_tiny_dataset(tmp_path, num_trajectories=5, length=16, train_frac=0.6)

@@ -6,6 +6,7 @@ The public API (docs/design.md, "Public API") is imported lazily so that `import
     strnet.build_policy_from_yaml(path)          # reference strnetnew.yaml / nomad.yaml / vint.yaml
     strnet.load_official(path_or_state_dict, arch=None, **config)
     strnet.save_official(policy, path)
+    strnet.load_policy(source, ema=None)          # any source: run folder, checkpoint, reference file
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ _LAZY = {
     "NavPolicy": "strnet.models.policy",
     "load_official": "strnet.models.official",
     "save_official": "strnet.models.official",
+    "load_policy": "strnet.loading",
 }
 
 __all__ = sorted(_LAZY) + ["__version__"]

@@ -15,10 +15,47 @@ from typing import Any, ClassVar
 
 import yaml
 
-# The reference `model_type` values and our architecture names.
-MODEL_TYPES = {"strnetnew": "strnet", "strnet": "strnet", "nomad": "nomad", "vint": "vint", "navibridge": "navibridger", "navibridger": "navibridger"}
 
 DEFAULT_ACTION_STATS = {"min": [-2.5, -4.0], "max": [5.0, 4.0]}
+
+# The ONNX graphs of every policy (deploy.onnx_export): the encoder factorisation and the distance head.
+ENCODER_GRAPHS = ("obs_trunk", "goal_trunk", "fusion", "distance_head")
+
+
+@dataclass(frozen=True)
+class Capabilities:
+    """What an architecture can do, declared once by its config class and read by training, deployment
+    and evaluation instead of the architecture's name (`policy.capabilities` is its config's).
+
+    sampler: how trajectories are drawn. "ddpm": a noise predictor sampled by DDPM (deployment's cached
+        sampler and the ONNX noise graphs apply); "bridge": a diffusion bridge from a prior sample
+        (NaviBridger); "regression": one trajectory predicted directly, repeated per sample (ViNT).
+    goal_masking: the policy was trained to explore with its goal masked.
+    objective: the training objective's name in `strnet.training.objectives.OBJECTIVES`.
+    export_graphs: the ONNX graphs `strnet export onnx` writes (empty: not exportable).
+    """
+
+    sampler: str
+    goal_masking: bool
+    objective: str
+    export_graphs: tuple[str, ...] = ()
+
+    SAMPLERS: ClassVar[tuple[str, ...]] = ("ddpm", "bridge", "regression")
+
+    def __post_init__(self) -> None:
+        if self.sampler not in self.SAMPLERS:
+            raise ValueError(f"Capabilities: sampler={self.sampler!r} is invalid; expected one of {self.SAMPLERS}")
+
+    @property
+    def diffusion(self) -> bool:
+        """A diffusion policy: it draws different trajectories per sample (DDPM or a bridge)."""
+        return self.sampler in ("ddpm", "bridge")
+
+
+DDPM_CAPABILITIES = Capabilities(
+    sampler="ddpm", goal_masking=True, objective="diffusion",
+    export_graphs=(*ENCODER_GRAPHS, "noise_predictor", "film_biases", "noise_predictor_biased"),
+)
 
 
 def _fail(config: object, key: str, value: Any, expected: str) -> None:
@@ -30,6 +67,9 @@ class PolicyConfig:
     """Keys shared by every policy."""
 
     arch: ClassVar[str] = ""
+    # Other `model_type` values of the reference YAMLs that name this architecture.
+    model_types: ClassVar[tuple[str, ...]] = ()
+    capabilities: ClassVar[Capabilities]
     context_size: int = 3
     len_traj_pred: int = 8
     learn_angle: bool = False
@@ -72,6 +112,7 @@ class PolicyConfig:
 class DiffusionPolicyConfig(PolicyConfig):
     """Keys of the diffusion policies (encoder + 1-D UNet + distance head)."""
 
+    capabilities: ClassVar[Capabilities] = DDPM_CAPABILITIES
     encoding_size: int = 256
     down_dims: list[int] = field(default_factory=lambda: [64, 128, 256])
     num_diffusion_iters: int = 10
@@ -106,6 +147,7 @@ class StrnetConfig(DiffusionPolicyConfig):
     """STRNet: the paper's model; the ablations are `spatial_aggregation` / `temporal_fusion`."""
 
     arch: ClassVar[str] = "strnet"
+    model_types: ClassVar[tuple[str, ...]] = ("strnetnew",)
     gnn_layers: int = 2
     K_list: list[int] = field(default_factory=lambda: [8, 4, 2, 1])
     spatial_aggregation: bool = True
@@ -147,6 +189,10 @@ class VintConfig(PolicyConfig):
     """ViNT (regression baseline); `encoding_size` is accepted as a synonym of `obs_encoding_size`."""
 
     arch: ClassVar[str] = "vint"
+    # ViNT regresses one trajectory and was never trained to explore (no goal masking).
+    capabilities: ClassVar[Capabilities] = Capabilities(
+        sampler="regression", goal_masking=False, objective="regression", export_graphs=(*ENCODER_GRAPHS, "action_head"),
+    )
     context_size: int = 5
     len_traj_pred: int = 5
     learn_angle: bool = True
@@ -180,6 +226,9 @@ class NaviBridgerConfig(NomadConfig):
     """
 
     arch: ClassVar[str] = "navibridger"
+    model_types: ClassVar[tuple[str, ...]] = ("navibridge",)
+    # The bridge sampler has no ONNX graphs yet (export_graphs empty).
+    capabilities: ClassVar[Capabilities] = Capabilities(sampler="bridge", goal_masking=True, objective="bridge")
     action_dim: int = 2
     class_num: int = 5
     sigma_data: float = 0.5
@@ -261,6 +310,8 @@ class NaviBridgerConfig(NomadConfig):
 
 
 CONFIGS: dict[str, type[PolicyConfig]] = {c.arch: c for c in (StrnetConfig, NomadConfig, VintConfig, NaviBridgerConfig)}
+# The reference `model_type` values and our architecture names -> architecture.
+MODEL_TYPES: dict[str, str] = {name: c.arch for c in CONFIGS.values() for name in (c.arch, *c.model_types)}
 
 
 def make_policy_config(arch: str, **overrides: Any) -> PolicyConfig:

@@ -29,6 +29,7 @@ __all__ = [
     "yaw_to_cos_sin",
     "quaternion_to_yaw",
     "forward_progress",
+    "wrap_angle_as_reference",
     "positions_to_deltas",
     "deltas_to_positions",
 ]
@@ -38,6 +39,14 @@ def wrap_angle(angle: Any) -> np.ndarray:
     """Wrap angles to [-pi, pi). Shape is preserved."""
     angle = np.asarray(angle, dtype=np.float64)
     return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def wrap_angle_as_reference(theta: float) -> float:
+    """Wrap one angle to [-pi, pi) with the reference controller's operations (its `clip_angle`):
+    theta mod 2 pi, minus 2 pi unless strictly inside (-pi, pi); a heading of exactly pi becomes -pi.
+    The interval of `wrap_angle`, rounded as the reference rounds, so the PD command is bit-equal to it."""
+    theta = float(theta) % (2 * np.pi)
+    return theta if -np.pi < theta < np.pi else theta - 2 * np.pi
 
 
 def yaw_rotation(yaw: Any) -> np.ndarray:

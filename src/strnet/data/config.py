@@ -31,6 +31,10 @@ _SAMPLING_KEYS = {
     "normalize",
     "context_type",
 }
+# The sections of a training YAML read as distance ranges: {"min_dist_cat", "max_dist_cat"} each.
+_DISTANCE_SECTIONS = {"distance": "", "action": "action"}
+# Every top-level key of a training YAML that `SamplingConfig.from_training_config` reads.
+SAMPLING_KEYS = frozenset(_SAMPLING_KEYS | set(_DISTANCE_SECTIONS))
 _DATASET_KEYS = {
     "data_folder",
     "train",
@@ -160,7 +164,7 @@ class SamplingConfig:
     def from_training_config(cls, config: Mapping[str, Any], **overrides: Any) -> "SamplingConfig":
         """Read the sampling keys of a reference training YAML mapping (other keys are ignored)."""
         kwargs: dict[str, Any] = {key: config[key] for key in _SAMPLING_KEYS if key in config}
-        for section, prefix in (("distance", ""), ("action", "action")):
+        for section, prefix in _DISTANCE_SECTIONS.items():
             if section in config:
                 value = config[section]
                 if not isinstance(value, Mapping):

@@ -22,7 +22,7 @@ _LAZY = {
     "select_nodes": "strnet.deploy.topomap",
     "FrameFeatureCache": "strnet.deploy.feature_cache",
     "TorchBackend": "strnet.deploy.backend",
-    "load_policy": "strnet.deploy.backend",
+    "load_policy": "strnet.loading",
     "Navigator": "strnet.deploy.navigator",
     "NavigatorConfig": "strnet.deploy.navigator",
     "Decision": "strnet.deploy.navigator",

@@ -48,8 +48,8 @@ class MatmulConv1d(nn.Module):
         return F.linear(columns, weight, self.conv.bias).transpose(1, 2)
 
 
-class _BiasedUnet(nn.Module):
-    """`forward_biased` of a UNet as a module's forward, for tracing."""
+class BiasedUnet(nn.Module):
+    """`forward_biased` of a UNet (the FiLM biases given) as a module's forward, for tracing and ONNX export."""
 
     def __init__(self, unet: nn.Module) -> None:
         super().__init__()
@@ -85,7 +85,7 @@ class CachedSampler:
             with warnings.catch_warnings():
                 # GroupNorm's batch-size check becomes a constant: right, as each batch size gets its own trace.
                 warnings.simplefilter("ignore", torch.jit.TracerWarning)
-                self._graphs[key] = torch.jit.trace(_BiasedUnet(self.unet), (sample, biases), check_trace=False)
+                self._graphs[key] = torch.jit.trace(BiasedUnet(self.unet), (sample, biases), check_trace=False)
         return self._graphs[key]
 
     @torch.no_grad()

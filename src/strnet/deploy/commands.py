@@ -128,7 +128,7 @@ def _stop_distance(value: str) -> float:
 
 
 def _export_onnx(args: argparse.Namespace) -> int:
-    from strnet.deploy.backend import load_policy
+    from strnet.loading import load_policy
     from strnet.deploy.onnx_export import export_onnx
     from strnet.outputs import refuse_existing, staged_dir
 

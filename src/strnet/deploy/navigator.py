@@ -70,6 +70,8 @@ class NavigatorConfig:
             self.robot = RobotConfig.from_mapping(self.robot)
         if not isinstance(self.radius, int) or self.radius < 0:
             raise ValueError(f"NavigatorConfig: radius={self.radius!r} must be an integer >= 0")
+        if isinstance(self.close_threshold, bool) or not isinstance(self.close_threshold, (int, float)) or self.close_threshold < 0:
+            raise ValueError(f"NavigatorConfig: close_threshold={self.close_threshold!r} must be a number >= 0")
         if not isinstance(self.num_samples, int) or self.num_samples < 1:
             raise ValueError(f"NavigatorConfig: num_samples={self.num_samples!r} must be an integer >= 1")
         if not isinstance(self.waypoint_index, int) or self.waypoint_index < 0:

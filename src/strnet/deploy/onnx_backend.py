@@ -14,6 +14,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from strnet.config import CONFIGS
 from strnet.deploy.onnx_export import METADATA_FILE, bias_inputs
 
 
@@ -61,8 +62,11 @@ class OnnxBackend:
         self.context_size = int(config["context_size"])
         self.image_size = tuple(int(v) for v in config["image_size"])
         self.len_traj_pred = int(config["len_traj_pred"])
-        self.can_mask_goal = self.arch != "vint"
-        if self.arch != "vint":
+        # Old exports carry no capabilities: the architecture's declared ones (strnet.config, no torch).
+        self.capabilities = CONFIGS[self.arch].capabilities
+        self.can_mask_goal = self.capabilities.goal_masking
+        self.ddpm = self.capabilities.sampler == "ddpm"
+        if self.ddpm:
             self.alphas_cumprod = np.asarray(self.metadata["alphas_cumprod"], dtype=np.float32)
             self.timesteps = [int(t) for t in self.metadata["timesteps"]]
             self.action_min = np.asarray(self.metadata["action_min"], dtype=np.float32)
@@ -79,11 +83,11 @@ class OnnxBackend:
 
     def fuse(self, obs_tokens: np.ndarray, goal_tokens: np.ndarray, goal_mask: np.ndarray | None) -> np.ndarray:
         inputs: dict[str, Any] = {"obs_tokens": obs_tokens.astype(np.float32), "goal_tokens": goal_tokens.astype(np.float32)}
-        if self.arch != "vint":
+        if self.can_mask_goal:
             mask = np.zeros(obs_tokens.shape[0], dtype=np.int64) if goal_mask is None else np.asarray(goal_mask, dtype=np.int64)
             inputs["goal_mask"] = mask
         elif goal_mask is not None and np.any(goal_mask):
-            raise ValueError("ViNT cannot mask the goal (it was never trained to explore); use nomad or strnet")
+            raise ValueError(f"{self.arch} cannot mask the goal (it was never trained to explore); use nomad or strnet")
         return self.run("fusion", **inputs)
 
     def encode(self, obs_img: np.ndarray, goal_img: np.ndarray, goal_mask: np.ndarray | None) -> np.ndarray:
@@ -105,7 +109,7 @@ class OnnxBackend:
         computed once for all steps, as strnet's PyTorch sampler does; folders exported without them
         sample the reference way.
         """
-        if self.arch == "vint":
+        if not self.ddpm:  # one regressed trajectory (the action_head graph), repeated per sample
             positions = self.run("action_head", cond=cond.astype(np.float32))[0, :, :2]
             return np.repeat(positions[None], num_samples, axis=0)
         if "film_biases" not in self.sessions:
@@ -121,7 +125,7 @@ class OnnxBackend:
 
     def sample_reference(self, cond: np.ndarray, num_samples: int, generator: Any = None) -> np.ndarray:
         """`sample` computed as the reference does: the condition repeated per trajectory at every step."""
-        if self.arch == "vint":
+        if not self.ddpm:
             return self.sample(cond, num_samples, generator)
         conds = np.repeat(cond.astype(np.float32), num_samples, axis=0)
 

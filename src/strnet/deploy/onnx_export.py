@@ -122,80 +122,42 @@ def _exportable_strnet_pooling():
         strnet_module.F = original
 
 
-def _wrappers(policy):
-    import torch
+# Each graph is one query of the policy, by name (the graphs a policy has: `Capabilities.export_graphs`).
+GRAPH_QUERIES = {
+    "obs_trunk": lambda policy: policy.encode_observations,
+    "goal_trunk": lambda policy: policy.encode_goals,
+    "fusion": lambda policy: policy.fuse,
+    "noise_predictor": lambda policy: policy.predict_noise,
+    "film_biases": lambda policy: lambda timestep, cond: tuple(policy.noise_pred_net.film_biases(timestep, cond)),
+    "action_head": lambda policy: policy.predict_actions,
+    "distance_head": lambda policy: policy.predict_distance,
+}
+
+
+def _graph_modules(policy) -> dict[str, Any]:
+    """{graph name: module whose forward is that query}, in the order of the policy's export graphs."""
     from torch import nn
 
-    class ObsTrunk(nn.Module):
-        def __init__(self) -> None:
+    from strnet.deploy.cached_sampler import BiasedUnet, matmul_unet
+
+    class Query(nn.Module):
+        """One policy query as a module's forward (the policy's parameters are shared). Up to three
+        inputs; the exporter passes as many as the graph has (fusion: two without a goal mask)."""
+
+        def __init__(self, query) -> None:
             super().__init__()
             self.policy = policy
+            self.query = query
 
-        def forward(self, frames: torch.Tensor) -> torch.Tensor:
-            return self.policy.encode_observations(frames)
+        def forward(self, a, b=None, c=None):
+            return self.query(*(x for x in (a, b, c) if x is not None))
 
-    class GoalTrunk(nn.Module):
-        def __init__(self) -> None:
-            super().__init__()
-            self.policy = policy
-
-        def forward(self, current: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
-            return self.policy.encode_goals(current, goal)
-
-    class Fusion(nn.Module):
-        def __init__(self) -> None:
-            super().__init__()
-            self.policy = policy
-
-        def forward(self, obs_tokens: torch.Tensor, goal_tokens: torch.Tensor, goal_mask: torch.Tensor | None = None) -> torch.Tensor:
-            return self.policy.fuse(obs_tokens, goal_tokens, goal_mask)
-
-    class NoisePredictor(nn.Module):
-        def __init__(self) -> None:
-            super().__init__()
-            self.policy = policy
-
-        def forward(self, sample: torch.Tensor, timestep: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-            return self.policy.predict_noise(sample, timestep, cond)
-
-    class FilmBiases(nn.Module):
-        def __init__(self) -> None:
-            super().__init__()
-            self.policy = policy
-
-        def forward(self, timestep: torch.Tensor, cond: torch.Tensor) -> tuple[torch.Tensor, ...]:
-            return tuple(self.policy.noise_pred_net.film_biases(timestep, cond))
-
-    class BiasedNoisePredictor(nn.Module):
-        def __init__(self) -> None:
-            super().__init__()
-            from strnet.deploy.cached_sampler import matmul_unet
-
-            self.unet = matmul_unet(policy.noise_pred_net)
-
-        def forward(self, sample: torch.Tensor, biases: list[torch.Tensor]) -> torch.Tensor:
-            return self.unet.forward_biased(sample, biases)
-
-    class ActionHead(nn.Module):
-        def __init__(self) -> None:
-            super().__init__()
-            self.policy = policy
-
-        def forward(self, cond: torch.Tensor) -> torch.Tensor:
-            return self.policy.predict_actions(cond)
-
-    class DistanceHead(nn.Module):
-        def __init__(self) -> None:
-            super().__init__()
-            self.policy = policy
-
-        def forward(self, cond: torch.Tensor) -> torch.Tensor:
-            return self.policy.predict_distance(cond)
-
+    graphs = policy.capabilities.export_graphs
+    if not graphs:
+        raise ValueError(f"the {policy.arch} policy has no ONNX graphs (its Capabilities.export_graphs is empty)")
     return {
-        "obs_trunk": ObsTrunk(), "goal_trunk": GoalTrunk(), "fusion": Fusion(), "distance_head": DistanceHead(),
-        **({"action_head": ActionHead()} if policy.arch == "vint" else
-           {"noise_predictor": NoisePredictor(), "film_biases": FilmBiases(), "noise_predictor_biased": BiasedNoisePredictor()}),
+        name: BiasedUnet(matmul_unet(policy.noise_pred_net)) if name == "noise_predictor_biased" else Query(GRAPH_QUERIES[name](policy))
+        for name in graphs
     }
 
 
@@ -226,8 +188,8 @@ def example_inputs(policy, batch: int = 2) -> dict[str, dict[str, Any]]:
     config = policy.config
     w, h = config.image_size
     c = config.context_size
-    d = config.encoding_size if policy.arch != "vint" else config.obs_encoding_size
-    cond_dim = config.encoding_size if policy.arch != "vint" else 32
+    d, cond_dim = policy.token_size, policy.condition_size
+    graphs = policy.capabilities.export_graphs
     g = torch.Generator().manual_seed(0)
     inputs: dict[str, dict[str, Any]] = {
         "obs_trunk": {"frames": torch.randn(batch * (c + 1), 3, h, w, generator=g)},
@@ -235,10 +197,11 @@ def example_inputs(policy, batch: int = 2) -> dict[str, dict[str, Any]]:
         "fusion": {"obs_tokens": torch.randn(batch, c + 1, d, generator=g), "goal_tokens": torch.randn(batch, d, generator=g)},
         "distance_head": {"cond": torch.randn(batch, cond_dim, generator=g)},
     }
-    if policy.arch == "vint":
+    if "action_head" in graphs:
         inputs["action_head"] = {"cond": torch.randn(batch, cond_dim, generator=g)}
-    else:
+    if policy.capabilities.goal_masking:
         inputs["fusion"]["goal_mask"] = torch.tensor([0, 1] * (batch // 2) + [0] * (batch % 2), dtype=torch.int64)
+    if "noise_predictor" in graphs:
         inputs["noise_predictor"] = {
             "sample": torch.randn(batch, config.len_traj_pred, 2, generator=g),
             "timestep": torch.arange(batch, dtype=torch.int64) % config.num_diffusion_iters,
@@ -271,9 +234,9 @@ def export_onnx(policy, out_dir: str | os.PathLike, optimize: bool = True) -> di
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     policy = copy.deepcopy(policy).cpu().eval()
-    for trunk in (policy.obs_encoder, policy.goal_encoder) if policy.arch == "vint" else (policy.vision_encoder.obs_encoder, policy.vision_encoder.goal_encoder):
+    for trunk in policy.trunks():
         trunk.export_friendly()
-    modules = _wrappers(policy)
+    modules = _graph_modules(policy)
     outputs = {"obs_trunk": ["obs_tokens"], "goal_trunk": ["goal_tokens"], "fusion": ["cond"], "noise_predictor": ["noise"],
                "noise_predictor_biased": ["noise"], "action_head": ["waypoints"], "distance_head": ["distance"]}
     inputs = example_inputs(policy)
@@ -303,7 +266,7 @@ def export_onnx(policy, out_dir: str | os.PathLike, optimize: bool = True) -> di
         "arch": policy.arch, "config": config, "graphs": {k: p.name for k, p in paths.items()}, "opset": OPSET,
         "dynamic_axes": {k: DYNAMIC_AXES[k] for k in paths}, "preprocessing": preprocessing,
     }
-    if policy.arch != "vint":
+    if policy.capabilities.sampler == "ddpm":
         scheduler = policy.noise_scheduler
         metadata["action_min"] = [float(v) for v in policy.action_min]
         metadata["action_max"] = [float(v) for v in policy.action_max]

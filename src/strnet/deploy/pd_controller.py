@@ -17,15 +17,9 @@ from typing import Sequence
 import numpy as np
 
 from strnet.deploy.robot_config import RobotConfig
+from strnet.geometry import wrap_angle_as_reference
 
 EPS = 1e-8
-
-
-def clip_angle(theta: float) -> float:
-    """Wrap an angle to [-pi, pi) as the reference does: theta mod 2 pi, minus 2 pi unless strictly
-    inside (-pi, pi); a heading of exactly pi becomes -pi."""
-    theta = float(theta) % (2 * np.pi)
-    return theta if -np.pi < theta < np.pi else theta - 2 * np.pi
 
 
 def pd_command(waypoint: Sequence[float], max_v: float, max_w: float, dt: float) -> tuple[float, float]:
@@ -40,7 +34,7 @@ def pd_command(waypoint: Sequence[float], max_v: float, max_w: float, dt: float)
         raise ValueError(f"pd_command: a waypoint has 2 (dx, dy) or 4 (dx, dy, cos, sin) values, got {len(values)}")
     dx, dy = values[0], values[1]
     if len(values) == 4 and np.abs(dx) < EPS and np.abs(dy) < EPS:
-        v, w = 0.0, clip_angle(np.arctan2(values[3], values[2])) / dt
+        v, w = 0.0, wrap_angle_as_reference(np.arctan2(values[3], values[2])) / dt
     elif np.abs(dx) < EPS:
         v, w = 0.0, np.sign(dy) * np.pi / (2 * dt)
     else:

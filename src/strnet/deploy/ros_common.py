@@ -195,7 +195,8 @@ def build_navigator(args: argparse.Namespace):
 
         backend = OnnxBackend(args.checkpoint)
     else:
-        from strnet.deploy.backend import TorchBackend, load_policy
+        from strnet.deploy.backend import TorchBackend
+        from strnet.loading import load_policy
 
         backend = TorchBackend(load_policy(args.checkpoint, args.config), device=args.device)
     config = NavigatorConfig.from_robot_yaml(

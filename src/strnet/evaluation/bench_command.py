@@ -45,9 +45,10 @@ def build_agent(spec: str, arch: str | None, device: str, num_samples: int, loca
             raise ValueError(f"--localisation {localisation} applies to a learned policy; the {spec!r} agent does not use "
                              "the distance head (the expert localises with the true pose, the random agent not at all)")
         return AGENTS.build(spec), spec
-    from strnet.evaluation.policy_agent import NavigationConfig, PolicyAgent, load_policy
+    from strnet.evaluation.policy_agent import NavigationConfig, PolicyAgent
+    from strnet.loading import load_policy
 
-    policy = load_policy(spec, arch, device)
+    policy = load_policy(spec, arch=arch, device=device)
     agent = PolicyAgent(policy, NavigationConfig(num_samples=num_samples, localisation=localisation), device=device)
     return agent, f"{Path(spec).name}, {localisation} localisation"
 

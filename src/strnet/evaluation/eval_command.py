@@ -13,7 +13,7 @@ Navigator's 4) around the true closest node; --no-localisation skips it.
 The checkpoint may be a run folder (latest checkpoint), a checkpoint folder, a `.safetensors` file
 written by `strnet train`, or a reference `.pth`. The sampling settings (context size, horizon, image
 size) come from the model; the distance ranges from the run's config or the --data YAML.
-Metrics are defined in `strnet.evaluation.offline`.
+Metrics are defined in `strnet.training.offline_metrics`.
 """
 
 from __future__ import annotations
@@ -30,16 +30,13 @@ from strnet.evaluation.localisation import NAVIGATOR_RADIUS
 def _load_policy(args: argparse.Namespace):
     """-> (policy, info, raw run config mapping or {})."""
     from strnet.config import read_yaml
+    from strnet.loading import load_policy
     from strnet.training import checkpoint as ckpt
-    from strnet.training.export import load_trained_policy
 
-    path = Path(args.checkpoint)
-    if path.is_file() and path.suffix != ".safetensors":
-        from strnet.models.official import load_official
-
-        policy = load_official(path, arch=args.arch, trust_pickle=args.trust_pickle)
-        return policy, {"step": None, "weights": "official", "source": str(path)}, {}
-    policy, info = load_trained_policy(path, ema=not args.live)
+    policy = load_policy(args.checkpoint, arch=args.arch, ema=not args.live, trust_pickle=args.trust_pickle)
+    info = policy.checkpoint_info
+    if info["weights"] == "official":
+        return policy, info, {}
     config_file = Path(info["source"]).parent / ckpt.CONFIG_FILE
     return policy, info, (read_yaml(config_file) if config_file.is_file() else {})
 
@@ -87,7 +84,7 @@ def _eval(args: argparse.Namespace) -> int:
     from strnet.data.dataset import GNMDataset
     from strnet.evaluation.localisation import METRICS as LOCALISATION_METRICS
     from strnet.evaluation.localisation import evaluate_localisation
-    from strnet.evaluation.offline import TABLE_METRICS, evaluate, format_table
+    from strnet.training.offline_metrics import TABLE_METRICS, evaluate, format_table
 
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
     policy, info, run_raw = _load_policy(args)

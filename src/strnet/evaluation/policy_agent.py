@@ -20,50 +20,40 @@ Localisation (`NavigationConfig.localisation`, `strnet bench --localisation`):
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from strnet.deploy.navigator import NavigatorConfig
 from strnet.evaluation.agents import Agent, EpisodeInfo, SubgoalNoise
 from strnet.evaluation.localisation import nearest_node
 
 LOCALISATION_MODES = ("learned", "oracle")
 
 
-@dataclass(frozen=True)
-class NavigationConfig:
-    """Deployment knobs (reference defaults): search radius r, close threshold (frames), samples, waypoint
-    index; and where localisation comes from ("learned" or "oracle", see the module docstring)."""
+@dataclass
+class NavigationConfig(NavigatorConfig):
+    """The deployment Navigator's configuration (reference defaults; its robot comes from the episode's
+    simulated robot) plus where localisation comes from ("learned" or "oracle", see the module
+    docstring). The first frame repeats until the context fills (`pad_context`), so the robot moves at once."""
 
-    radius: int = 4
-    close_threshold: float = 3.0
-    num_samples: int = 8
-    waypoint_index: int = 2
+    pad_context: bool = True
     localisation: str = "learned"
 
     def __post_init__(self) -> None:
-        if self.radius < 1 or self.close_threshold < 0 or self.num_samples < 1 or self.waypoint_index < 0:
-            raise ValueError(f"invalid navigation config {self}")
+        super().__post_init__()
         if self.localisation not in LOCALISATION_MODES:
-            raise ValueError(f"localisation={self.localisation!r} is not one of {LOCALISATION_MODES}")
-
-
-def load_policy(spec: str, arch: str | None = None, device: str = "cpu"):
-    """A policy from a reference checkpoint file or a strnet run / checkpoint folder (EMA weights first)."""
-    from strnet.deploy.backend import load_policy as load_deployable
-
-    policy = load_deployable(spec)
-    if arch is not None and policy.arch != arch:
-        raise ValueError(f"{spec} holds a {policy.arch} policy, but --arch {arch} was given")
-    return policy.to(device).eval()
+            raise ValueError(f"NavigationConfig: localisation={self.localisation!r} is not one of {LOCALISATION_MODES}")
 
 
 class PolicyAgent(Agent):
     """Drives a strnet policy through the episode's topological map with `strnet.deploy.Navigator`."""
 
-    def __init__(self, policy, navigation: NavigationConfig = NavigationConfig(), device: str = "cpu"):
+    def __init__(self, policy, navigation: NavigationConfig | None = None, device: str = "cpu"):
         super().__init__()
+        navigation = navigation or NavigationConfig()
         from strnet.deploy.backend import TorchBackend
 
         self.backend = TorchBackend(policy, device=device)
@@ -73,7 +63,7 @@ class PolicyAgent(Agent):
         self.last_waypoints: np.ndarray | None = None
 
     def reset(self, info: EpisodeInfo) -> None:
-        from strnet.deploy.navigator import Navigator, NavigatorConfig
+        from strnet.deploy.navigator import Navigator
         from strnet.deploy.robot_config import RobotConfig
         from strnet.deploy.topomap import Topomap
 
@@ -81,15 +71,7 @@ class PolicyAgent(Agent):
         if not info.node_images:
             raise ValueError("PolicyAgent needs topological-map node images in EpisodeInfo.node_images")
         robot = info.robot
-        nav = self.navigation
-        config = NavigatorConfig(
-            radius=nav.radius,
-            close_threshold=nav.close_threshold,
-            num_samples=nav.num_samples,
-            waypoint_index=nav.waypoint_index,
-            pad_context=True,  # the first frame repeats until the context fills, so the robot moves at once
-            robot=RobotConfig(max_v=robot.max_v, max_w=robot.max_w, frame_rate=robot.frame_rate),
-        )
+        config = dataclasses.replace(self.navigation, robot=RobotConfig(max_v=robot.max_v, max_w=robot.max_w, frame_rate=robot.frame_rate))
         self.noise = SubgoalNoise(info.task.subgoal_noise_prob, info.task.subgoal_noise_max, np.random.default_rng([info.seed, 17]))
         self.navigator = Navigator(self.backend, config, seed=int(info.seed), subgoal_hook=self.noise)
         self.navigator.reset(Topomap(images=[np.asarray(img) for img in info.node_images]))

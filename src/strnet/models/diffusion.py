@@ -12,6 +12,8 @@ from typing import Callable
 
 import torch
 
+from strnet import geometry
+
 NoiseFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
 
@@ -39,14 +41,10 @@ def unnormalize_deltas(normalized: torch.Tensor, low: torch.Tensor, high: torch.
     return (normalized + 1) / 2 * (high - low) + low
 
 
-def waypoints_to_deltas(waypoints: torch.Tensor) -> torch.Tensor:
-    """(B, L, 2) waypoints -> (B, L, 2) deltas; the first delta is the first waypoint (a zero is prepended)."""
-    return torch.diff(waypoints, dim=1, prepend=torch.zeros_like(waypoints[:, :1]))
-
-
-def deltas_to_waypoints(deltas: torch.Tensor) -> torch.Tensor:
-    """(..., L, 2) deltas -> waypoints by cumulative sum over L."""
-    return torch.cumsum(deltas, dim=-2)
+# Waypoints (..., L, 2) <-> deltas (..., L, 2), the first delta being the first waypoint: the one
+# implementation in strnet.geometry, under the names the diffusion code uses.
+waypoints_to_deltas = geometry.positions_to_deltas
+deltas_to_waypoints = geometry.deltas_to_positions
 
 
 def ddpm_sample(

@@ -314,7 +314,7 @@ def save_cvae_checkpoint(net: ConditionalVAE, path: str | Path, ema_shadow: list
                          ema_decay: float = 0.99, ema_updates: int = 0) -> Path:
     """Write the reference layout `{"net": state_dict, "ema": {decay, num_updates, shadow_params, collected_params}}`
     atomically; without an EMA the shadow parameters are the raw ones."""
-    from strnet.models.official import atomic_write_bytes
+    from strnet.outputs import atomic_write_bytes
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

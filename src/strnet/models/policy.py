@@ -15,6 +15,7 @@ import torch
 from torch import nn
 
 from strnet.config import (
+    Capabilities,
     NomadConfig,
     PolicyConfig,
     StrnetConfig,
@@ -27,10 +28,35 @@ from strnet.models.heads import DistanceHead
 from strnet.models.nomad import NoMaDEncoder
 from strnet.models.strnet import STRNetEncoder
 from strnet.models.unet1d import ConditionalUnet1D
-from strnet.models.vint import ViNT
+from strnet.models.vint import OUTPUT_LAYERS, ViNT
 from strnet.registry import Registry
 
 POLICIES: Registry[Callable[[PolicyConfig], nn.Module]] = Registry("policy")
+
+
+class DeclaredPolicy:
+    """What every policy declares through its config: its architecture name and `Capabilities`
+    (sampler, goal masking, objective, ONNX graphs); and its image trunks and the sizes of its encoder's
+    outputs (`token_size` D, the tokens `fuse` takes; `condition_size` D', the condition it returns)."""
+
+    config: PolicyConfig
+    token_size: int
+
+    @property
+    def arch(self) -> str:
+        return self.config.arch
+
+    @property
+    def capabilities(self) -> Capabilities:
+        return self.config.capabilities
+
+    @property
+    def condition_size(self) -> int:
+        return self.config.encoding_size
+
+    def trunks(self) -> tuple[nn.Module, nn.Module]:
+        """The (observation, goal) image trunks."""
+        return self.vision_encoder.obs_encoder, self.vision_encoder.goal_encoder
 
 
 class SamplingMixin:
@@ -49,7 +75,7 @@ class SamplingMixin:
         return self.sample_from_cond(self.encode(obs_img, goal_img, goal_mask), num_samples, generator)
 
 
-class NavPolicy(SamplingMixin, nn.Module):
+class NavPolicy(DeclaredPolicy, SamplingMixin, nn.Module):
     """Diffusion navigation policy: condition = encoder(frames, goal); waypoints by DDPM; distance head."""
 
     def __init__(self, config: PolicyConfig, vision_encoder: nn.Module) -> None:
@@ -68,8 +94,8 @@ class NavPolicy(SamplingMixin, nn.Module):
         self.noise_scheduler = diffusion.make_scheduler(config.num_diffusion_iters)
 
     @property
-    def arch(self) -> str:
-        return self.config.arch
+    def token_size(self) -> int:
+        return self.vision_encoder.token_size
 
     # The encoder factorisation (deployment caches the first two).
     def encode_observations(self, frames: torch.Tensor) -> torch.Tensor:
@@ -127,7 +153,7 @@ class NavPolicy(SamplingMixin, nn.Module):
         return self.waypoints_from_normalized(normalized).reshape(b, num_samples, *shape[1:])
 
 
-class VintPolicy(SamplingMixin, ViNT):
+class VintPolicy(DeclaredPolicy, SamplingMixin, ViNT):
     """ViNT with the NavPolicy query methods; official keys sit at the top level."""
 
     def __init__(self, config: VintConfig) -> None:
@@ -143,11 +169,14 @@ class VintPolicy(SamplingMixin, ViNT):
             obs_encoder=config.obs_encoder,
             trunk_norm=config.trunk_norm or "batch",
         )
-        self.config = config
+        self.config = config  # token_size is ViNT's (obs_encoding_size)
 
     @property
-    def arch(self) -> str:
-        return self.config.arch
+    def condition_size(self) -> int:
+        return OUTPUT_LAYERS[-1]  # the decoder MLP's last width
+
+    def trunks(self) -> tuple[nn.Module, nn.Module]:
+        return self.obs_encoder, self.goal_encoder
 
     def distance_output_layer(self) -> nn.Linear:
         """The last layer of the distance head (its bias is the prediction's offset)."""

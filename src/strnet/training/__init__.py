@@ -16,7 +16,6 @@ _LAZY = {
     "load_run_config": "strnet.training.config",
     "train": "strnet.training.trainer",
     "load_checkpoint": "strnet.training.checkpoint",
-    "load_trained_policy": "strnet.training.export",
     "export_official": "strnet.training.export",
     "seed_everything": "strnet.training.rng",
 }

@@ -29,6 +29,8 @@ from typing import Any, Mapping, Sequence
 import yaml
 
 from strnet.config import CONFIGS, MODEL_TYPES, PolicyConfig, policy_config_from_dict, read_yaml
+# Keys of the data pipeline (strnet.data.SamplingConfig / DatasetConfig), defined and validated there.
+from strnet.data.config import SAMPLING_KEYS, SamplingConfig
 
 # Reference keys we accept but do not use, with the reason (printed once at the start of a run).
 IGNORED_REFERENCE_KEYS = {
@@ -47,8 +49,6 @@ IGNORED_REFERENCE_KEYS = {
     "save_freq": "used by the reference's cVAE loop only; checkpoints follow checkpoint_every and keep_checkpoints",
     "train_params": "the reference merges it only for model_type: cvae (the cVAE prior's own trainer), which strnet does not run",
 }
-# Keys of the data pipeline (strnet.data.SamplingConfig / DatasetConfig); validated there.
-SAMPLING_KEYS = {"context_size", "len_traj_pred", "learn_angle", "image_size", "normalize", "context_type", "distance", "action"}
 # Keys that may change when a run is resumed: they do not change what a training step computes.
 RESUMABLE_OVERRIDES = {
     "epochs", "max_steps", "max_minutes", "print_log_freq", "image_log_freq", "num_images_log", "eval_freq", "eval_fraction",
@@ -217,7 +217,7 @@ class RunConfig:
     raw: dict[str, Any]
     train: TrainConfig
     policy: PolicyConfig
-    sampling: Any  # strnet.data.SamplingConfig
+    sampling: SamplingConfig
     datasets: list = field(default_factory=list)  # list[strnet.data.DatasetConfig]
 
     @property
@@ -228,11 +228,11 @@ class RunConfig:
     def goal_mask_prob(self) -> float:
         if self.train.goal_mask_prob is not None:
             return self.train.goal_mask_prob
-        return 0.0 if self.arch == "vint" else 0.5
+        return 0.5 if self.policy.capabilities.goal_masking else 0.0
 
     @classmethod
     def from_mapping(cls, raw: Mapping[str, Any], source: str = "config") -> "RunConfig":
-        from strnet.data.config import SamplingConfig, datasets_from_training_config
+        from strnet.data.config import datasets_from_training_config
 
         raw = copy.deepcopy(dict(raw))
         policy_keys = {f.name for c in CONFIGS.values() for f in dataclasses.fields(c)} | {"model_type", "arch"}
@@ -256,8 +256,9 @@ class RunConfig:
             raise ValueError(f"{source}: image_size differs between the data ({sampling.image_size}) and the model ({policy.image_size})")
         datasets = datasets_from_training_config(raw)
         config = cls(raw=raw, train=train, policy=policy, sampling=sampling, datasets=datasets)
-        if config.arch == "vint" and config.goal_mask_prob > 0:
-            raise ValueError(f"{source}: goal_mask_prob={config.goal_mask_prob} but ViNT cannot mask its goal; set goal_mask_prob: 0")
+        if not policy.capabilities.goal_masking and config.goal_mask_prob > 0:
+            raise ValueError(f"{source}: goal_mask_prob={config.goal_mask_prob} but the {policy.arch} policy "
+                             "cannot mask its goal; set goal_mask_prob: 0")
         return config
 
     def ignored_keys(self) -> dict[str, str]:

@@ -223,15 +223,15 @@ def _diffusion(config: Any) -> DiffusionObjective:
     )
 
 
-OBJECTIVES.register("strnet")(_diffusion)
-OBJECTIVES.register("nomad")(_diffusion)
-OBJECTIVES.register("vint")(lambda config: RegressionObjective(alpha=config.train.alpha))
-OBJECTIVES.register("navibridger")(lambda config: BridgeObjective(config.policy, config.train.alpha, config.goal_mask_prob))
+# Keyed by the objective a policy declares (`Capabilities.objective`), not by its architecture.
+OBJECTIVES.register("diffusion")(_diffusion)
+OBJECTIVES.register("regression")(lambda config: RegressionObjective(alpha=config.train.alpha))
+OBJECTIVES.register("bridge")(lambda config: BridgeObjective(config.policy, config.train.alpha, config.goal_mask_prob))
 
 
 def build_objective(config: Any) -> Objective:
-    """The objective of a `RunConfig`'s architecture."""
-    return OBJECTIVES.build(config.arch, config)
+    """The objective a `RunConfig`'s policy declares (`config.policy.capabilities.objective`)."""
+    return OBJECTIVES.build(config.policy.capabilities.objective, config)
 
 
 class TrainingStep(nn.Module):

@@ -1,8 +1,10 @@
 """The trainer: one loop for every registered policy, from a laptop CPU to many GPUs.
 
-Read `train` top to bottom: process group and seeds, data, policy, EMA, optimiser and schedule,
-resume, then the loop (draw -> forward -> backward -> step -> EMA -> log / visualise / checkpoint /
-validate). What differs between architectures lives in `strnet.training.objectives`.
+Read `train` top to bottom: process group and seeds, data, policy, EMA, optimiser and schedule (held
+with the draw generator by one `TrainState`, which saves and restores itself: `strnet.training.state`),
+resume, then the loop (`training_step`: draw -> forward -> backward -> step -> EMA; then log / visualise /
+checkpoint / validate). What differs between architectures lives in `strnet.training.objectives`, chosen
+by the objective the policy declares; the validation metrics are `strnet.training.offline_metrics`.
 
 Reproducibility (what makes `--resume` exact, bit for bit on CPU, between processes started the same
 way; CPU float results also depend on the thread setup, e.g. denormal flushing is per thread):
@@ -30,9 +32,8 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader, Subset
 
-from strnet.evaluation.offline import batch_to_device, evaluate
-from strnet.outputs import atomic_write_bytes, staged_dir
 from strnet.models.policy import build_policy_from_config
+from strnet.outputs import atomic_write_bytes, staged_dir
 from strnet.training import checkpoint as ckpt
 from strnet.training import distributed
 from strnet.training.config import RunConfig
@@ -40,8 +41,10 @@ from strnet.training.ema import EMA
 from strnet.training.fast_step import apply_fast_step, eval_copy, resolve
 from strnet.training.loggers import RunLogger
 from strnet.training.objectives import TrainingStep, build_objective
+from strnet.training.offline_metrics import batch_to_device, evaluate
 from strnet.training.optim import build_optimizer, build_scheduler
-from strnet.training.rng import capture_rng_state, restore_rng_state, seed_everything
+from strnet.training.rng import seed_everything
+from strnet.training.state import TrainState
 from strnet.training.epoch_sampler import DistributedEpochSampler
 from strnet.training.visualize import plot_samples
 
@@ -159,6 +162,34 @@ def train(
         distributed.teardown(ctx)
 
 
+def training_step(model: nn.Module, objective, state: TrainState, batch: dict, ctx: distributed.DistContext, tc,
+                  dtype: torch.dtype | None) -> dict[str, torch.Tensor]:
+    """One optimisation step on one rank's batch: draw -> forward -> backward -> step -> schedule -> EMA.
+
+    The objective's per-sample draws are made for the global batch (the same generator on every rank)
+    and this rank keeps its rows; loss weights are averaged over the global batch. -> the step's
+    outputs (the loss and its logged terms).
+    """
+    device = ctx.device
+    draws = {k: v[ctx.rank :: ctx.world_size].to(device) for k, v in objective.draw(state.draw_generator, tc.batch_size).items()}
+    weights = objective.weights(batch, draws)
+    local_sums = torch.stack([w.sum() for w in weights.values()]) if weights else torch.zeros(0, device=device)
+    weight_means = dict(zip(weights, ctx.all_reduce_sum(local_sums) / tc.batch_size))
+    with torch.autocast(device.type, dtype=dtype) if dtype is not None else nullcontext():
+        out = model(batch, draws, weight_means)
+    state.optimizer.zero_grad(set_to_none=True)
+    state.scaler.scale(out["loss"]).backward()
+    if tc.clipping:
+        state.scaler.unscale_(state.optimizer)
+        torch.nn.utils.clip_grad_norm_(state.policy.parameters(), tc.max_norm)
+    state.scaler.step(state.optimizer)
+    state.scaler.update()
+    state.scheduler.step()
+    if state.ema is not None:
+        state.ema.update(state.policy)
+    return out
+
+
 def _prepare_run_dir(run_dir: Path, config: RunConfig, resume: bool, overwrite: bool, ctx: distributed.DistContext) -> bool:
     """Set up the run folder (rank 0 decides, every rank gets its answer); -> whether to load a checkpoint."""
     problem, has_checkpoint = None, False
@@ -259,34 +290,11 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
     optimizer = build_optimizer(policy, tc)
     scheduler = build_scheduler(optimizer, tc, steps_per_epoch, total_steps)
     scaler = torch.amp.GradScaler("cuda", enabled=dtype == torch.float16)
-    draw_generator = torch.Generator().manual_seed(tc.seed)
+    state = TrainState(policy, ema, optimizer, scheduler, scaler, torch.Generator().manual_seed(tc.seed),
+                       dataset_size=len(train_set), batch_size=tc.batch_size, steps_per_epoch=steps_per_epoch, seed=tc.seed)
 
     # ---- resume
-    step = 0
-    if resume:
-        saved = ckpt.load_checkpoint(run_dir)
-        state = saved["state"]
-        sampler_state = state["sampler"]
-        if (sampler_state["dataset_size"], sampler_state["batch_size"]) != (len(train_set), tc.batch_size):
-            raise ValueError(
-                f"{saved['folder']}: written for {sampler_state['dataset_size']} training samples and batch_size="
-                f"{sampler_state['batch_size']}, but the data now has {len(train_set)} and batch_size={tc.batch_size}; "
-                "an exact resume needs the same data and batch size"
-            )
-        policy.load_state_dict(saved["model"])
-        if ema is not None:
-            ema.load_state_dict(saved["ema"] if saved["ema"] is not None else saved["model"], state["ema_updates"])
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
-        scaler.load_state_dict(state["scaler"])
-        draw_generator.set_state(state["draw_generator"])
-        if len(state["rng"]) == ctx.world_size:
-            restore_rng_state(state["rng"][ctx.rank])
-        else:
-            say(f"note: the checkpoint was written by {len(state['rng'])} processes, this run has {ctx.world_size}; dropout draws will differ")
-            restore_rng_state(state["rng"][ctx.rank % len(state["rng"])])
-        step = int(state["step"])
-        say(f"resumed {run_dir} at step {step} (epoch {step // steps_per_epoch}) from {saved['folder'].name}")
+    step = state.restore(run_dir, ctx, say) if resume else 0
 
     stop_step = total_steps if stop_after is None else min(total_steps, step + stop_after)
     logger = RunLogger(
@@ -295,23 +303,6 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
         wandb_config={"project_name": tc.project_name, "run_name": tc.run_name, "config": config.raw, "run_id": run_dir.name}
         if tc.use_wandb else None,
     )
-
-    def save() -> None:
-        rng_states = ctx.gather_objects(capture_rng_state())  # a collective: every rank calls it
-        if ctx.is_main:
-            state = {
-                "step": step, "epoch": step // steps_per_epoch, "world_size": ctx.world_size,
-                "sampler": {"epoch": step // steps_per_epoch, "start_step": step % steps_per_epoch, "seed": tc.seed,
-                            "dataset_size": len(train_set), "batch_size": tc.batch_size},
-                "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "scaler": scaler.state_dict(),
-                "ema_updates": ema.num_updates if ema is not None else 0,
-                "draw_generator": draw_generator.get_state(), "rng": rng_states,
-            }
-            ckpt.save_checkpoint(
-                run_dir, step, policy.state_dict(), ema.state_dict() if ema is not None else None, state,
-                config.to_yaml(), policy.config.to_dict(), keep=tc.keep_checkpoints,
-            )
-        ctx.barrier()
 
     def weights_for_eval() -> nn.Module:
         eval_policy.load_state_dict(ema.state_dict() if ema is not None else policy.state_dict())
@@ -337,7 +328,7 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
             generator = torch.Generator().manual_seed(tc.seed)
             # A prior that samples from the frames themselves (NaviBridger's cVAE) gets them.
             frames = {"obs_img": obs} if getattr(getattr(net, "prior", None), "needs_observations", False) else {}
-            pred = net.sample_from_cond(cond, 8 if hasattr(net, "predict_noise") else 1, generator, **frames)
+            pred = net.sample_from_cond(cond, 8 if net.capabilities.diffusion else 1, generator, **frames)
             dist_pred = net.predict_distance(cond).squeeze(-1)
         path = plot_samples(
             run_dir / "images" / f"train_{ckpt.checkpoint_name(step)}.png", obs, goal, batch["actions"][:count], pred,
@@ -363,24 +354,7 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
             wait_start = time.perf_counter()
             for batch in loader:
                 data_time += time.perf_counter() - wait_start
-                batch = batch_to_device(batch, device)
-                # Draw for the global batch (same generator on every rank), keep this rank's rows.
-                draws = {k: v[ctx.rank :: ctx.world_size].to(device) for k, v in objective.draw(draw_generator, tc.batch_size).items()}
-                weights = objective.weights(batch, draws)
-                local_sums = torch.stack([w.sum() for w in weights.values()]) if weights else torch.zeros(0, device=device)
-                weight_means = dict(zip(weights, ctx.all_reduce_sum(local_sums) / tc.batch_size))
-                with torch.autocast(device.type, dtype=dtype) if dtype is not None else nullcontext():
-                    out = model(batch, draws, weight_means)
-                optimizer.zero_grad(set_to_none=True)
-                scaler.scale(out["loss"]).backward()
-                if tc.clipping:
-                    scaler.unscale_(optimizer)
-                    torch.nn.utils.clip_grad_norm_(policy.parameters(), tc.max_norm)
-                scaler.step(optimizer)
-                scaler.update()
-                scheduler.step()
-                if ema is not None:
-                    ema.update(policy)
+                out = training_step(model, objective, state, batch_to_device(batch, device), ctx, tc, dtype)
                 step += 1
                 bar.advance(step)
                 for key, value in out.items():
@@ -410,7 +384,7 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
                 if tc.eval_freq and ((end_of_epoch and (step // steps_per_epoch) % tc.eval_freq == 0) or last):
                     validate()
                 if (tc.checkpoint_every and step % tc.checkpoint_every == 0) or end_of_epoch or last:
-                    save()
+                    state.save(run_dir, step, ctx, config, tc.keep_checkpoints)
                 window_time += time.perf_counter() - side_start
                 if last:
                     break
@@ -421,7 +395,7 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
     finally:
         bar.close()
         if interrupted and not ctx.enabled and step > 0 and not (run_dir / ckpt.CHECKPOINTS_DIR / ckpt.checkpoint_name(step)).exists():
-            save()
+            state.save(run_dir, step, ctx, config, tc.keep_checkpoints)
             say(f"interrupted: saved step {step}; continue with --resume {run_dir}")
         logger.close()
     return run_dir

@@ -1,11 +1,11 @@
-"""Shared helpers of the deployment tests (tiny randomly initialised policies, synthetic frames)."""
+"""Helpers of the deployment and benchmark tests: tiny randomly initialised policies, synthetic frames,
+reference-layout checkpoints."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
-import pytest
 import yaml
 
 # Small but complete configs: equality checks need no trained weights.
@@ -43,20 +43,3 @@ def save_checkpoint(policy, folder: Path) -> Path:
     path = save_official(policy, folder / "policy.pth")
     (folder / "config.yaml").write_text(yaml.safe_dump(policy.config.to_dict()))
     return path
-
-
-def _one_thread():
-    """Run a test module's torch work on one thread.
-
-    On the shared 2-core CI box several test processes run at once, and PyTorch's intra-op threads
-    oversubscribe the cores: single-frame inference gets ~100x slower. One thread is stable.
-    """
-    import torch
-
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
-one_thread = pytest.fixture(scope="module", autouse=True)(_one_thread)

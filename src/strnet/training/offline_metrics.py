@@ -1,4 +1,5 @@
-"""Offline metrics of a policy on GNM test splits (the reference's evaluation, dataset-level).
+"""Offline metrics of a policy on GNM test splits (the reference's evaluation, dataset-level): what the
+trainer's validation logs and `strnet eval` reports, so it lives in training, below both.
 
 For the diffusion policies (STRNet, NoMaD), per test sample:
 
@@ -187,15 +188,15 @@ def evaluate(
     generator = torch.Generator().manual_seed(int(seed))
     sums = _Sums()
     samples = action_samples = 0
-    diffusion_policy = hasattr(policy, "predict_noise")
+    sampler = policy.capabilities.sampler  # what the policy declares: ddpm, bridge or regression
     try:
         for i, batch in enumerate(batches):
             if max_batches is not None and i >= max_batches:
                 break
             batch = batch_to_device(batch, device)
-            if hasattr(policy, "bridge_losses"):
+            if sampler == "bridge":
                 _bridge_batch(policy, batch, sums, generator, num_samples, goal_mask_prob)
-            elif diffusion_policy:
+            elif sampler == "ddpm":
                 _diffusion_batch(policy, batch, sums, generator, num_samples, goal_mask_prob)
             else:
                 _regression_batch(policy, batch, sums)

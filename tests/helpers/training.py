@@ -1,6 +1,6 @@
-"""Shared pieces of the training tests: a tiny real GNM dataset on disk and tiny run configs.
+"""Helpers of the training tests: a tiny real GNM dataset on disk and tiny run configs.
 
-No tests here. The dataset is written with `strnet.data.synthetic` (random-texture JPEGs, straight
+The dataset is written with `strnet.data.synthetic` (random-texture JPEGs, straight
 and turning trajectories, real traj_data.pkl files) and split with `strnet.data.splits`.
 Model size is the full reference size (the EfficientNet-B0 trunks dominate a CPU step); speed comes
 from the smallest image size the trunks accept (32x32), context_size 1 and batch size 4.
@@ -16,7 +16,7 @@ from typing import Any
 
 import yaml
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def write_tiny_dataset(root: Path, num_trajectories: int = 6, length: int = 40, train_frac: float = 0.67) -> dict[str, str]:

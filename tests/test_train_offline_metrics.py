@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from strnet.evaluation.offline import _endpoint_r2, _Sums, _trajectory_metrics
+from strnet.training.offline_metrics import _endpoint_r2, _Sums, _trajectory_metrics
 
 
 def _r2(pred: torch.Tensor, labels: torch.Tensor) -> float:
