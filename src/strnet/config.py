@@ -70,6 +70,10 @@ class PolicyConfig:
     # Other `model_type` values of the reference YAMLs that name this architecture.
     model_types: ClassVar[tuple[str, ...]] = ()
     capabilities: ClassVar[Capabilities]
+    # A navigation policy (frames + goal -> waypoints and distance). False for a network that is trained
+    # on its own for another model's use (NaviBridger's cVAE prior): `strnet train` trains it, the
+    # policy listings and navigation commands leave it out.
+    navigation: ClassVar[bool] = True
     context_size: int = 3
     len_traj_pred: int = 8
     learn_angle: bool = False
@@ -106,6 +110,10 @@ class PolicyConfig:
         data = dataclasses.asdict(self)
         data["image_size"] = list(self.image_size)
         return {"arch": self.arch, **data}
+
+    def train_overrides(self) -> dict[str, Any]:
+        """Training keys this model's config sets over the run's top-level ones (a policy: none)."""
+        return {}
 
 
 @dataclass
@@ -309,7 +317,36 @@ class NaviBridgerConfig(NomadConfig):
             _fail(self, "net_type", (self.net_type, self.latent_dim, self.layer), "net_type 'vae_mlp', latent_dim >= 1, layer >= 1")
 
 
-CONFIGS: dict[str, type[PolicyConfig]] = {c.arch: c for c in (StrnetConfig, NomadConfig, VintConfig, NaviBridgerConfig)}
+@dataclass
+class CVAEPriorConfig(NaviBridgerConfig):
+    """NaviBridger's cVAE prior trained on its own: the reference's `model_type: cvae` (`cvae.yaml`, the keys of
+    navibridge.yaml). As in the reference, `train_params` sets the batch size, the learning rate (0.5e-5) and
+    a step decay (x `lr_gamma` every `lr_step` steps) over the top-level keys, and the EMA decay is capped at
+    0.99. The reference steps that decay once per epoch, twice (docs/design.md, section 11); strnet per step.
+    """
+
+    arch: ClassVar[str] = "navibridger_cvae"
+    model_types: ClassVar[tuple[str, ...]] = ("cvae",)
+    capabilities: ClassVar[Capabilities] = dataclasses.replace(NaviBridgerConfig.capabilities, objective="cvae_prior")
+    navigation: ClassVar[bool] = False
+    train_params: dict[str, Any] | None = None
+
+    TRAIN_PARAMS: ClassVar[dict[str, str]] = {"batch_size": "batch_size", "lr": "lr", "lr_gamma": "lr_gamma", "lr_step": "lr_step"}
+    EMA_DECAY: ClassVar[float] = 0.99  # torch_ema's decay in the reference's VAEModel
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.train_params is not None and not isinstance(self.train_params, dict):
+            _fail(self, "train_params", self.train_params, "a mapping (batch_size, lr, lr_gamma, lr_step, ...)")
+
+    def train_overrides(self) -> dict[str, Any]:
+        params = dict(self.train_params or {})
+        overrides: dict[str, Any] = {"scheduler": "step", "warmup": False, "ema_max_decay": self.EMA_DECAY}
+        overrides.update({ours: params[theirs] for theirs, ours in self.TRAIN_PARAMS.items() if theirs in params})
+        return overrides
+
+
+CONFIGS: dict[str, type[PolicyConfig]] = {c.arch: c for c in (StrnetConfig, NomadConfig, VintConfig, NaviBridgerConfig, CVAEPriorConfig)}
 # The reference `model_type` values and our architecture names -> architecture.
 MODEL_TYPES: dict[str, str] = {name: c.arch for c in CONFIGS.values() for name in (c.arch, *c.model_types)}
 

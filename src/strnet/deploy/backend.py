@@ -32,11 +32,17 @@ class TorchBackend:
         self.len_traj_pred = int(config.len_traj_pred)
         self.can_mask_goal = policy.capabilities.goal_masking
         self.sampler = None
-        # The cached DDPM sampler; a bridge or regression policy samples through its own `sample_from_cond`.
+        # The cached samplers (FiLM biases once per control step); a regression policy predicts its waypoints.
         if policy.capabilities.sampler == "ddpm":
             from strnet.deploy.cached_sampler import CachedSampler
 
             self.sampler = CachedSampler(self.policy)
+        elif policy.capabilities.sampler == "bridge":
+            from strnet.deploy.cached_sampler import CachedBridgeSampler
+
+            self.sampler = CachedBridgeSampler(self.policy)
+        # A prior that samples from the context frames themselves (NaviBridger's cVAE) gets them with `sample`.
+        self.sampling_reads_frames = bool(policy.sampling_reads_frames)
 
     def _in(self, array: np.ndarray):
         return self.torch.from_numpy(np.ascontiguousarray(array)).to(self.device)
@@ -81,13 +87,23 @@ class TorchBackend:
             generator.manual_seed(int(seed))
         return generator
 
-    def sample(self, cond: np.ndarray, num_samples: int, generator=None) -> np.ndarray:
-        """cond (1, D') -> waypoints (num_samples, L, 2) in normalised units."""
-        if self.sampler is None:  # not a DDPM policy: its own sampler (bridge) or one regressed trajectory
-            return self.sample_reference(cond, num_samples, generator)
-        return self._out(self.sampler.sample(self._in(cond), num_samples, generator))
+    def _frames(self, obs_img: np.ndarray | None) -> dict:
+        """The context frames as the sampler's keyword, for a policy whose sampling reads them (else nothing)."""
+        if not self.sampling_reads_frames:
+            return {}
+        if obs_img is None:
+            raise ValueError(f"the {self.arch} policy samples from the context frames (its prior reads them): "
+                             "pass obs_img (1, 3*(context_size+1), H, W) to sample")
+        return {"obs_img": self._in(np.asarray(obs_img, dtype=np.float32))}
 
-    def sample_reference(self, cond: np.ndarray, num_samples: int, generator=None) -> np.ndarray:
+    def sample(self, cond: np.ndarray, num_samples: int, generator=None, obs_img: np.ndarray | None = None) -> np.ndarray:
+        """cond (1, D') [, obs_img (1, 3(c+1), H, W), the context frames, oldest first] -> waypoints
+        (num_samples, L, 2) in normalised units. Only a prior that samples from the frames reads obs_img."""
+        if self.sampler is None:  # a regression policy: one predicted trajectory
+            return self.sample_reference(cond, num_samples, generator, obs_img)
+        return self._out(self.sampler.sample(self._in(cond), num_samples, generator, **self._frames(obs_img)))
+
+    def sample_reference(self, cond: np.ndarray, num_samples: int, generator=None, obs_img: np.ndarray | None = None) -> np.ndarray:
         """`sample` computed as the reference does: the condition repeated per trajectory, eager UNet calls."""
         with self.torch.no_grad():
-            return self._out(self.policy.sample_from_cond(self._in(cond), num_samples, generator))[0]
+            return self._out(self.policy.sample_from_cond(self._in(cond), num_samples, generator, **self._frames(obs_img)))[0]

@@ -104,3 +104,38 @@ class CachedSampler:
             return self._graph(sample, step_biases)(sample, step_biases)
 
         return self.policy.sample_from_cond(cond, num_samples, generator, noise_fn=noise_fn)[0]
+
+
+class CachedBridgeSampler(CachedSampler):
+    """The bridge sampling of a NaviBridger policy's trajectories from one condition, for deployment.
+
+    The DDPM sampler's three savings and one of the prior's: the FiLM biases of every sigma the Heun sampler
+    evaluates (sigma_i and the churn's sigma_hat_i, 2N values; the Heun end points are the next sigma_i) are
+    computed once per control step, not 3N - 1 times per trajectory; the UNet's convolutions are matrix
+    products; the biased UNet is traced; the cVAE prior's decoder reads the frames once for all samples
+    (`ConditionalVAE.decode_shared`). It computes what `policy.sample_from_cond(cond, num_samples, generator,
+    obs_img)[0]` computes, with the same generator draws (the prior's, then one per step), to float rounding
+    (tests/test_deploy_navibridger.py).
+    """
+
+    @torch.no_grad()
+    def sample(self, cond: torch.Tensor, num_samples: int, generator: torch.Generator | None = None,
+               obs_img: torch.Tensor | None = None) -> torch.Tensor:
+        """cond (1, D) [, obs_img (1, 3(c+1), H, W), the frames a cvae prior reads] -> waypoints (num_samples, L, 2)."""
+        from strnet.models.navibridger import network_time
+
+        if cond.shape[0] != 1:
+            raise ValueError(f"CachedBridgeSampler.sample: cond must be (1, D), got {tuple(cond.shape)}")
+        sigmas = self.policy.sampler_sigmas().to(cond.device)
+        biases = self.unet.film_biases(network_time(sigmas), cond.expand(len(sigmas), -1))  # [(S, C)]
+        row = {float(s): i for i, s in enumerate(sigmas)}
+
+        def network_fn(sample: torch.Tensor, sigma: torch.Tensor, _cond: torch.Tensor) -> torch.Tensor:
+            i = row[float(sigma[0])]
+            step_biases = [b[i : i + 1] for b in biases]
+            return self._graph(sample, step_biases)(sample, step_biases)
+
+        # The prior for the one condition, sharing what its samples share (the cVAE decoder's frame features).
+        frames = obs_img if self.policy.sampling_reads_frames else None
+        x_T = self.policy.prior.sample_repeated(self.policy, cond, frames, num_samples, generator, None)
+        return self.policy.sample_from_cond(cond, num_samples, generator, network_fn=network_fn, x_T=x_T)[0]

@@ -226,7 +226,12 @@ class Navigator:
                 reached = bool(distances[0] < threshold)
         localised = time.perf_counter()
         sample = self.backend.sample_reference if config.mode == "reference" else self.backend.sample
-        samples = sample(cond[subgoal_index : subgoal_index + 1], config.num_samples, self.generator)
+        # A backend whose policy samples from the context frames (NaviBridger's cVAE prior) gets them, stacked.
+        frames = {}
+        if getattr(self.backend, "sampling_reads_frames", False):
+            context = self.cache.frames()
+            frames["obs_img"] = context.reshape(1, -1, *context.shape[2:])
+        samples = sample(cond[subgoal_index : subgoal_index + 1], config.num_samples, self.generator, **frames)
         self.last_timings = {"localise": localised - started, "sample": time.perf_counter() - localised}
         trajectories = samples * config.robot.metres_per_unit
         return Decision(

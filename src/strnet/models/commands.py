@@ -71,7 +71,7 @@ def time_control_step(policy, repeats: int, num_samples: int = 8) -> float:
             cond = policy.encode(obs, goal)
             policy.predict_distance(cond)
             # A prior that samples from the frames themselves (NaviBridger's cVAE) gets them.
-            frames = {"obs_img": obs} if getattr(getattr(policy, "prior", None), "needs_observations", False) else {}
+            frames = {"obs_img": obs} if policy.sampling_reads_frames else {}
             policy.sample_from_cond(cond, num_samples, generator, **frames)
             times.append(time.perf_counter() - start)
     return sorted(times[1:])[len(times[1:]) // 2]

@@ -21,6 +21,7 @@ rounding matters (near sigma = T the factor 1 - sigma^2/T^2 is about 2e-5).
 from __future__ import annotations
 
 import io
+import math
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
@@ -29,7 +30,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from strnet.config import NaviBridgerConfig
+from strnet.config import CVAEPriorConfig, NaviBridgerConfig
+from strnet.models import diffusion
 from strnet.models.policy import POLICIES, NavPolicy, build_nomad_encoder
 from strnet.registry import Registry
 
@@ -115,6 +117,7 @@ def sde_drift(x: torch.Tensor, sigma: torch.Tensor, denoised: torch.Tensor) -> t
 
 
 Denoiser = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+NetworkFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]  # (c_in x, sigma (B,), cond) -> F
 
 
 def heun_bridge_sample(
@@ -232,6 +235,16 @@ class ConditionalVAE(nn.Module):
         out = self.decoder(torch.cat([obs_img.flatten(1), latent], dim=-1))
         return out.reshape(-1, self.len_traj_pred, self.action_dim)
 
+    def decode_shared(self, obs_img: torch.Tensor, latent: torch.Tensor) -> torch.Tensor:
+        """One observation stack (1, 3(c+1), H, W) and N latents (N, latent_dim) -> naction (N, L, 2): `decode` of the
+        stack repeated N times, with the first layer's frame part (110,592 x 512 at the default, nearly all of the
+        decoder's work) computed once instead of per sample. Equal to `decode` to float rounding."""
+        first = self.decoder.model[0]
+        frames_part = F.linear(obs_img.flatten(1), first.weight[:, : self.cond_dim], first.bias)  # (1, hidden)
+        hidden = frames_part + F.linear(latent, first.weight[:, self.cond_dim :])
+        out = self.decoder.model[1:](hidden)
+        return out.reshape(-1, self.len_traj_pred, self.action_dim)
+
     def losses(self, obs_img: torch.Tensor, naction: torch.Tensor, eps: torch.Tensor, anneal_factor: float) -> dict[str, torch.Tensor]:
         """The reference loss 10 MSE(reconstruction) + anneal_factor KL(q || N(0, I)); eps (B, latent_dim) is the
         reparameterisation noise. KL is summed over latent dims and averaged over the batch."""
@@ -254,6 +267,14 @@ def next_anneal_factor(factor: float) -> float:
     return ANNEAL_MAX if factor > ANNEAL_MAX else factor
 
 
+def anneal_factor(calls: int) -> float:
+    """The KL weight of the cVAE loss after `calls` earlier losses, summed in float64 as the reference does."""
+    factor = 0.0
+    for _ in range(min(calls, int(1.5 * ANNEAL_MAX / ANNEAL_STEP))):  # capped long before the loop ends
+        factor = next_anneal_factor(factor)
+    return factor
+
+
 def cvae_input_size(config: NaviBridgerConfig) -> int:
     """The cVAE's condition: 3 (c+1) W H pixel values (110,592 at the default)."""
     width, height = config.image_size
@@ -262,13 +283,19 @@ def cvae_input_size(config: NaviBridgerConfig) -> int:
 
 def read_cvae_checkpoint(source: str | Path | Mapping[str, Any]) -> dict[str, torch.Tensor]:
     """The cVAE's weights from the reference file `{"net": ..., "ema": ...}` (raw weights, which the reference
-    samples with), a bare state dict or a .safetensors file; a `module.` prefix is removed."""
+    samples with), a bare state dict, a .safetensors file, or what `strnet train -c cvae.yaml` wrote (its run
+    folder, a checkpoint folder or its model.safetensors: the raw weights too); a `module.` prefix is removed."""
     if isinstance(source, Mapping):
         obj: Any = source
         where = "the given cVAE state dict"
     else:
         path = Path(source)
         where = str(path)
+        if path.is_dir():
+            from strnet.training import checkpoint as ckpt
+
+            path = ckpt.resolve_checkpoint(path) / ckpt.MODEL_FILE
+            where = str(path)
         if not path.is_file():
             raise FileNotFoundError(
                 f"cVAE prior checkpoint not found: {path} (set prior_checkpoint, or diffuse_params.ckpt_path, to the file "
@@ -287,6 +314,8 @@ def read_cvae_checkpoint(source: str | Path | Mapping[str, Any]) -> dict[str, to
     state = dict(obj)
     if state and all(k.startswith("module.") for k in state):
         state = {k[len("module."):]: v for k, v in state.items()}
+    if "loss_calls" in state and all(k.startswith("net.") for k in state if k != "loss_calls"):  # a CVAEPriorModel's
+        state = {k[len("net."):]: v for k, v in state.items() if k != "loss_calls"}
     return state
 
 
@@ -329,6 +358,74 @@ def save_cvae_checkpoint(net: ConditionalVAE, path: str | Path, ema_shadow: list
     return path
 
 
+class CVAEPriorModel(nn.Module):
+    """NaviBridger's cVAE prior as a model of its own, what `strnet train -c cvae.yaml` trains (the reference's
+    `model_type: cvae`): the ConditionalVAE under `net` (its keys are the reference file's `net` with a `net.`
+    prefix) and `loss_calls`, how many training losses it has computed. That count sets the KL weight (the
+    reference's anneal factor, +1e-4 per loss up to 0.1) and travels with the checkpoint, so a resumed run
+    continues the annealing exactly. `export_reference` writes the reference `{"net", "ema"}` file.
+    """
+
+    def __init__(self, config: CVAEPriorConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.net = ConditionalVAE(cvae_input_size(config), config.len_traj_pred, config.latent_dim, config.layer, config.action_dim)
+        self.register_buffer("loss_calls", torch.zeros((), dtype=torch.int64))
+        stats = config.action_stats
+        self.register_buffer("action_min", torch.tensor(stats["min"], dtype=torch.float32), persistent=False)
+        self.register_buffer("action_max", torch.tensor(stats["max"], dtype=torch.float32), persistent=False)
+
+    @property
+    def arch(self) -> str:
+        return self.config.arch
+
+    @property
+    def capabilities(self):
+        return self.config.capabilities
+
+    def distance_output_layer(self) -> None:
+        """No distance head (the trainer's distance-bias initialisation skips it)."""
+        return None
+
+    def training_losses(self, obs_img: torch.Tensor, naction: torch.Tensor, eps: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The reference cVAE loss on obs_img (B, 3(c+1), H, W), naction (B, L, 2), eps (B, latent_dim); in
+        training mode it counts the call (the next loss's KL weight)."""
+        out = self.net.losses(obs_img, naction, eps, anneal_factor(int(self.loss_calls)))
+        if self.training:
+            with torch.no_grad():
+                self.loss_calls += 1
+        return out
+
+    @torch.no_grad()
+    def evaluation_terms(self, obs_img: torch.Tensor, naction: torch.Tensor, generator: torch.Generator | None,
+                         num_samples: int = 1) -> dict[str, torch.Tensor]:
+        """Per-sample terms for offline evaluation: `cvae_rec_loss` (B,) (10 MSE of the reconstruction through
+        the posterior, one reparameterisation draw), `cvae_kl` (B,) (KL to N(0, I), summed over latents), and
+        `prior_waypoints` (B, num_samples, L, 2), the prior the policy would start its bridge from (z ~ N(0, I))."""
+        obs_img, naction = obs_img.float(), naction.float()
+        mean, std = self.net.posterior(obs_img, naction)
+        z = mean + _randn(tuple(mean.shape), generator, mean) * std
+        rec = 10.0 * ((self.net.decode(obs_img, z) - naction) ** 2).mean(dim=(1, 2))
+        kl = (-(std + 1e-9).log() + (std**2 + mean**2) / (2 + 1e-9) - 0.5 + math.log(1 + 1e-9)).sum(-1)
+        frames = obs_img.repeat_interleave(num_samples, dim=0)
+        prior = self.net.decode(frames, _randn((frames.shape[0], self.net.latent_dim), generator, frames))
+        deltas = diffusion.unnormalize_deltas(prior, self.action_min, self.action_max)
+        waypoints = diffusion.deltas_to_waypoints(deltas).reshape(obs_img.shape[0], num_samples, self.net.len_traj_pred, -1)
+        return {"cvae_rec_loss": rec, "cvae_kl": kl, "prior_waypoints": waypoints}
+
+    def export_reference(self, path: str | Path, ema_weights: Mapping[str, torch.Tensor] | None = None, ema_updates: int = 0) -> Path:
+        """Write the reference's cVAE file {"net": raw weights, "ema": torch_ema state with the EMA weights}."""
+        shadow = None
+        if ema_weights is not None:
+            shadow = [ema_weights[f"net.{name}"] for name, _ in self.net.named_parameters()]
+        return save_cvae_checkpoint(self.net, path, shadow, ema_decay=self.config.EMA_DECAY, ema_updates=ema_updates)
+
+
+@POLICIES.register("navibridger_cvae")
+def _build_cvae_prior(config: CVAEPriorConfig) -> CVAEPriorModel:
+    return CVAEPriorModel(config)
+
+
 # ---------------------------------------------------------------------------------------------
 # Priors
 
@@ -344,6 +441,13 @@ class Prior:
     def sample(self, policy: "NaviBridgerPolicy", cond: torch.Tensor, obs_img: torch.Tensor | None,
                generator: torch.Generator | None, rng: np.random.RandomState | None) -> torch.Tensor:
         raise NotImplementedError
+
+    def sample_repeated(self, policy: "NaviBridgerPolicy", cond: torch.Tensor, obs_img: torch.Tensor | None, num_samples: int,
+                        generator: torch.Generator | None, rng: np.random.RandomState | None) -> torch.Tensor:
+        """x_T (num_samples, L, 2) for one condition (1, D) [and its stack (1, ...)], the same draws as `sample` of the
+        condition repeated; a prior may share work between the samples (the cVAE's frame features)."""
+        frames = None if obs_img is None else obs_img.repeat_interleave(num_samples, dim=0)
+        return self.sample(policy, cond.repeat_interleave(num_samples, dim=0), frames, generator, rng)
 
 
 def _randn(shape: tuple[int, ...], generator: torch.Generator | None, like: torch.Tensor) -> torch.Tensor:
@@ -453,6 +557,12 @@ class CVAEPrior(Prior):
         latent = _randn((obs_img.shape[0], self.module.latent_dim), generator, obs_img)
         return self.module.decode(obs_img, latent)
 
+    def sample_repeated(self, policy, cond, obs_img, num_samples, generator, rng):
+        if obs_img is None:
+            raise ValueError("the cvae prior samples from the observation stack: pass obs_img (1, 3*(context_size+1), H, W)")
+        latent = _randn((num_samples, self.module.latent_dim), generator, obs_img)
+        return self.module.decode_shared(obs_img, latent)
+
 
 # ---------------------------------------------------------------------------------------------
 # The policy
@@ -485,6 +595,10 @@ class NaviBridgerPolicy(NavPolicy):
         return self
 
     @property
+    def sampling_reads_frames(self) -> bool:
+        return self.prior.needs_observations
+
+    @property
     def nfe(self) -> int:
         """Network evaluations per sample: 3N - 1 with churn, 2N - 1 without."""
         n = self.config.num_diffusion_iters
@@ -494,11 +608,28 @@ class NaviBridgerPolicy(NavPolicy):
         """cond (B, D) -> class probabilities (B, class_num), coordinates (B, L, 2)."""
         return self.states_pred_net(cond)
 
-    def denoise(self, x: torch.Tensor, sigma: torch.Tensor, cond: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """x (B, L, 2), sigma (B,), cond (B, D) -> (network output F, denoised c_skip x + c_out F), unclamped."""
+    def denoise(self, x: torch.Tensor, sigma: torch.Tensor, cond: torch.Tensor,
+                network_fn: NetworkFn | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """x (B, L, 2), sigma (B,), cond (B, D) -> (network output F, denoised c_skip x + c_out F), unclamped.
+
+        `network_fn(c_in x, sigma, cond)` replaces the UNet call F(c_in x, c_noise(sigma), cond) (the deployment
+        sampler passes one that computes the same output faster)."""
         c_skip, c_out, c_in = (_per_sample(c, x.ndim) for c in bridge_scalings(sigma, self.config.sigma_max, self.config.sigma_data))
-        model_output = self.noise_pred_net(c_in * x, network_time(sigma), cond)
+        if network_fn is None:
+            model_output = self.noise_pred_net(c_in * x, network_time(sigma), cond)
+        else:
+            model_output = network_fn(c_in * x, sigma, cond)
         return model_output, c_out * model_output + c_skip * x
+
+    def sampler_sigmas(self) -> torch.Tensor:
+        """Every sigma at which the sampler evaluates the network, each once (sigma_i, the churn's sigma_hat_i and
+        the Heun end points), computed as `heun_bridge_sample` computes them, so the values match exactly."""
+        sigmas, ratio = self.sigmas, self.config.churn_step_ratio
+        values = [sigmas[:-1]]
+        if ratio > 0:
+            values.append((sigmas[1:] - sigmas[:-1]) * ratio + sigmas[:-1])
+        values.append(sigmas[1:-1])
+        return torch.unique(torch.cat(values))
 
     def bridge_losses(self, x0: torch.Tensor, sigma: torch.Tensor, x_T: torch.Tensor, noise: torch.Tensor,
                       cond: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -518,21 +649,21 @@ class NaviBridgerPolicy(NavPolicy):
         """cond (N, D) [, obs_img (N, 3(c+1), H, W) for cvae] -> x_T (N, L, 2)."""
         return self.prior.sample(self, cond, obs_img, generator, rng)
 
-    def clamped_denoiser(self, cond: torch.Tensor) -> Denoiser:
+    def clamped_denoiser(self, cond: torch.Tensor, network_fn: NetworkFn | None = None) -> Denoiser:
         clip = self.config.clip_denoised
 
         def denoiser(x: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
-            denoised = self.denoise(x, sigma, cond)[1]
+            denoised = self.denoise(x, sigma, cond, network_fn)[1]
             return denoised.clamp(-1, 1) if clip else denoised
 
         return denoiser
 
     @torch.no_grad()
     def sample_normalized(self, cond: torch.Tensor, x_T: torch.Tensor, generator: torch.Generator | None = None,
-                          on_step: Callable[[int, dict], None] | None = None) -> torch.Tensor:
+                          on_step: Callable[[int, dict], None] | None = None, network_fn: NetworkFn | None = None) -> torch.Tensor:
         """cond (N, D), x_T (N, L, 2) -> x_0 (N, L, 2) in [-1, 1] by the Heun bridge sampler."""
         cfg = self.config
-        return heun_bridge_sample(self.clamped_denoiser(cond), x_T, self.sigmas, cfg.sigma_max, cfg.churn_step_ratio,
+        return heun_bridge_sample(self.clamped_denoiser(cond, network_fn), x_T, self.sigmas, cfg.sigma_max, cfg.churn_step_ratio,
                                   cfg.guidance, generator, on_step)
 
     @torch.no_grad()
@@ -543,16 +674,23 @@ class NaviBridgerPolicy(NavPolicy):
         generator: torch.Generator | None = None,
         obs_img: torch.Tensor | None = None,
         rng: np.random.RandomState | None = None,
+        network_fn: NetworkFn | None = None,
+        x_T: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """cond (B, D) [, obs_img (B, 3(c+1), H, W) for the cvae prior] -> waypoints (B, num_samples, L, 2).
 
-        Draws, in order, from `generator`: the prior's, then one noise tensor per sampler step."""
+        Draws, in order, from `generator`: the prior's, then one noise tensor per sampler step. `network_fn`: see
+        `denoise`; `x_T` (B num_samples, L, 2): the prior sample, already drawn (the deployment sampler's). A prior
+        that does not read the frames ignores `obs_img`."""
         b = cond.shape[0]
         cond = cond.repeat_interleave(num_samples, dim=0)
-        if obs_img is not None:
+        if obs_img is not None and self.prior.needs_observations:
             obs_img = obs_img.repeat_interleave(num_samples, dim=0)
-        x_T = self.sample_prior(cond, obs_img, generator, rng)
-        normalized = self.sample_normalized(cond, x_T, generator)
+        else:
+            obs_img = None
+        if x_T is None:
+            x_T = self.sample_prior(cond, obs_img, generator, rng)
+        normalized = self.sample_normalized(cond, x_T, generator, network_fn=network_fn)
         return self.waypoints_from_normalized(normalized).reshape(b, num_samples, self.config.len_traj_pred, 2)
 
     @torch.no_grad()

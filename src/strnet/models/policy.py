@@ -58,6 +58,12 @@ class DeclaredPolicy:
         """The (observation, goal) image trunks."""
         return self.vision_encoder.obs_encoder, self.vision_encoder.goal_encoder
 
+    @property
+    def sampling_reads_frames(self) -> bool:
+        """Whether `sample_from_cond` needs the context frames (`obs_img`) besides the condition: a prior that
+        samples from them (NaviBridger's cVAE). Deployment passes them only then."""
+        return False
+
 
 class SamplingMixin:
     """`sample_actions` for any policy with `encode` and `sample_from_cond`."""
@@ -233,7 +239,10 @@ from strnet.models import navibridger as _navibridger  # noqa: E402,F401
 
 
 def list_policies() -> list[str]:
-    return POLICIES.names()
+    """The navigation policies (not the networks trained on their own for another model, NaviBridger's cVAE prior)."""
+    from strnet.config import CONFIGS
+
+    return [name for name in POLICIES.names() if CONFIGS[name].navigation]
 
 
 def build_policy_from_config(config: PolicyConfig) -> nn.Module:

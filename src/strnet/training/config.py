@@ -47,7 +47,7 @@ IGNORED_REFERENCE_KEYS = {
     "goal_type": "only image goals are supported",
     "load_run": "use `strnet train --resume RUN_DIR`",
     "save_freq": "used by the reference's cVAE loop only; checkpoints follow checkpoint_every and keep_checkpoints",
-    "train_params": "the reference merges it only for model_type: cvae (the cVAE prior's own trainer), which strnet does not run",
+    "train_params": "the reference merges it only for model_type: cvae (NaviBridger's cVAE prior, `strnet train -c cvae.yaml`)",
 }
 # Keys that may change when a run is resumed: they do not change what a training step computes.
 RESUMABLE_OVERRIDES = {
@@ -55,7 +55,7 @@ RESUMABLE_OVERRIDES = {
     "checkpoint_every", "keep_checkpoints", "num_workers", "use_wandb", "use_tensorboard", "progress_bar",
 }
 OPTIMIZERS = ("adamw", "adam")
-SCHEDULERS = ("cosine", "constant")
+SCHEDULERS = ("cosine", "constant", "step")
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
 
 
@@ -111,6 +111,9 @@ class TrainConfig:
     clipping: bool = False
     max_norm: float = 1.0
     scheduler: str = "cosine"
+    # scheduler "step": x lr_gamma every lr_step optimiser steps (the cVAE prior's `train_params`).
+    lr_step: int = 1000
+    lr_gamma: float = 1.0
     warmup: bool = True
     warmup_epochs: float = 4
     min_lr: float = 0.0
@@ -170,6 +173,8 @@ class TrainConfig:
             _fail("max_norm", self.max_norm, "a positive norm when clipping is true")
         if self.scheduler not in SCHEDULERS:
             _fail("scheduler", self.scheduler, f"one of {SCHEDULERS} (the reference's cyclic and plateau are not supported)")
+        self.lr_step = _integer("lr_step", self.lr_step, 1)
+        self.lr_gamma = _number("lr_gamma", self.lr_gamma, minimum=0.0, maximum=1.0)
         self.warmup = _boolean("warmup", self.warmup)
         self.warmup_epochs = _number("warmup_epochs", self.warmup_epochs, minimum=0.0)
         self.min_lr = _number("min_lr", self.min_lr, minimum=0.0, maximum=self.lr)
@@ -247,7 +252,9 @@ class RunConfig:
         if raw.get("arch", raw.get("model_type")) not in MODEL_TYPES:
             raise ValueError(f"{source}: model_type={raw.get('model_type')!r} is not one of {sorted(MODEL_TYPES)}")
         policy = policy_config_from_dict(raw, source)
-        train = TrainConfig(**{k: v for k, v in raw.items() if k in train_keys})
+        # A model trained on its own (NaviBridger's cVAE prior) may set training keys from its config, as the
+        # reference merges `train_params` over the top-level keys for model_type: cvae.
+        train = TrainConfig(**{**{k: v for k, v in raw.items() if k in train_keys}, **policy.train_overrides()})
         sampling = SamplingConfig.from_training_config(raw)
         for key in ("context_size", "len_traj_pred", "learn_angle"):
             if getattr(sampling, key) != getattr(policy, key):
@@ -262,7 +269,8 @@ class RunConfig:
         return config
 
     def ignored_keys(self) -> dict[str, str]:
-        return {k: IGNORED_REFERENCE_KEYS[k] for k in self.raw if k in IGNORED_REFERENCE_KEYS}
+        used = {f.name for f in dataclasses.fields(self.policy)}
+        return {k: IGNORED_REFERENCE_KEYS[k] for k in self.raw if k in IGNORED_REFERENCE_KEYS and k not in used}
 
     def to_yaml(self) -> str:
         return yaml.safe_dump(self.raw, sort_keys=False)

@@ -214,6 +214,30 @@ class BridgeObjective(Objective):
                 "cond_spread": condition_spread(cond.detach()), **out}
 
 
+class CVAEPriorObjective(Objective):
+    """NaviBridger's cVAE prior on its own (`cvae.yaml`, the reference's `model_type: cvae`):
+
+        x0 = normalise(deltas(actions)); (mean, std) = encoder([frames, x0]); z = mean + eps std
+        loss = 10 MSE(decoder([frames, z]), x0) + anneal KL(N(mean, std) || N(0, I))
+
+    with the KL summed over latents and averaged over the batch, and anneal = 1e-4 per earlier loss, capped at
+    0.1 (the count lives in the model, `CVAEPriorModel.loss_calls`). Every sample trains, as in the reference
+    (there is no goal, so the goal-dependent action mask does not apply).
+    """
+
+    def __init__(self, latent_dim: int) -> None:
+        self.latent_dim = latent_dim
+
+    def draw(self, generator: torch.Generator, batch_size: int) -> dict[str, torch.Tensor]:
+        return {"eps": torch.randn(batch_size, self.latent_dim, generator=generator)}
+
+    def __call__(self, policy, batch, draws, weight_means):
+        waypoints = batch["actions"][..., :2].float()
+        clean = diffusion.normalize_deltas(diffusion.waypoints_to_deltas(waypoints), policy.action_min, policy.action_max)
+        out = policy.training_losses(batch["obs_image"], clean, draws["eps"])
+        return {"loss": out["loss"], "rec_loss": out["rec_loss"].detach(), "kl_loss": out["kl_loss"].detach()}
+
+
 def _diffusion(config: Any) -> DiffusionObjective:
     return DiffusionObjective(
         alpha=config.train.alpha,
@@ -227,6 +251,7 @@ def _diffusion(config: Any) -> DiffusionObjective:
 OBJECTIVES.register("diffusion")(_diffusion)
 OBJECTIVES.register("regression")(lambda config: RegressionObjective(alpha=config.train.alpha))
 OBJECTIVES.register("bridge")(lambda config: BridgeObjective(config.policy, config.train.alpha, config.goal_mask_prob))
+OBJECTIVES.register("cvae_prior")(lambda config: CVAEPriorObjective(config.policy.latent_dim))
 
 
 def build_objective(config: Any) -> Objective:

@@ -23,6 +23,10 @@ output with the prior sample instead), `denoise_mse_goal` the same unweighted, w
 training sigma sampler and the prior sampled as in training; `dist_mse`; and the trajectory metrics of
 the real bridge sampler from the prior.
 
+NaviBridger's cVAE prior trained on its own (`cvae.yaml`): `cvae_rec_loss` (its reconstruction term, 10 MSE
+through the posterior), `cvae_kl` (KL to N(0, I)) and the trajectory metrics of its prior samples
+(`prior_action_mse`, `prior_endpoint_r2`, ...) over every sample.
+
 ViNT (no noise predictor, no goal masking): `dist_mse`, `gc_action_mse` (x, y), `gc_waypoint_cos`,
 `gc_trajectory_cos`, `action_loss` (its training action loss over x, y, cos, sin) and, with
 learn_angle, `gc_angle_cos`.
@@ -93,7 +97,7 @@ def _trajectory_metrics(sums: _Sums, prefix: str, pred: torch.Tensor, label: tor
 def _endpoint_r2(means: dict[str, float]) -> dict[str, float]:
     """The `*_endpoint_r2` metrics from the private sums of `_trajectory_metrics`; drops those sums."""
     out = {k: v for k, v in means.items() if not k.startswith("_")}
-    for prefix in ("gc", "uc"):
+    for prefix in ("gc", "uc", "prior"):
         if f"_{prefix}_end_error_sq" not in means:
             continue
         centre_sq = sum(means[f"_{prefix}_label_end_{axis}"] ** 2 for axis in range(2))
@@ -157,6 +161,17 @@ def _bridge_batch(policy: nn.Module, batch: dict[str, Any], sums: _Sums, generat
         _trajectory_metrics(sums, prefix, pred, labels, action_mask)
 
 
+def _prior_network_batch(policy: nn.Module, batch: dict[str, Any], sums: _Sums, generator: torch.Generator, num_samples: int) -> None:
+    """NaviBridger's cVAE prior on its own: its loss terms and the prior trajectories against the labels, every sample."""
+    labels = batch["actions"][..., :2].float()
+    clean = diffusion.normalize_deltas(diffusion.waypoints_to_deltas(labels), policy.action_min, policy.action_max)
+    terms = policy.evaluation_terms(batch["obs_image"], clean, generator, num_samples)
+    every = torch.ones(labels.shape[0], device=labels.device)
+    sums.add("cvae_rec_loss", terms["cvae_rec_loss"], every)
+    sums.add("cvae_kl", terms["cvae_kl"], every)
+    _trajectory_metrics(sums, "prior", terms["prior_waypoints"], labels, every)
+
+
 def _regression_batch(policy: nn.Module, batch: dict[str, Any], sums: _Sums) -> None:
     distance, actions = policy(batch["obs_image"], batch["goal_image"])
     labels = batch["actions"].float()
@@ -194,7 +209,9 @@ def evaluate(
             if max_batches is not None and i >= max_batches:
                 break
             batch = batch_to_device(batch, device)
-            if sampler == "bridge":
+            if not policy.config.navigation:
+                _prior_network_batch(policy, batch, sums, generator, num_samples)
+            elif sampler == "bridge":
                 _bridge_batch(policy, batch, sums, generator, num_samples, goal_mask_prob)
             elif sampler == "ddpm":
                 _diffusion_batch(policy, batch, sums, generator, num_samples, goal_mask_prob)

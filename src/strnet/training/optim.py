@@ -42,12 +42,16 @@ def build_optimizer(model: nn.Module, config: TrainConfig) -> torch.optim.Optimi
     return cls(groups, lr=config.lr, fused=fused, **extra)
 
 
-def lr_factor(step: int, total_steps: int, warmup_steps: int, scheduler: str, min_ratio: float) -> float:
-    """Multiplier of the base lr for optimiser step `step` (0-based)."""
+def lr_factor(step: int, total_steps: int, warmup_steps: int, scheduler: str, min_ratio: float,
+              lr_step: int = 1000, lr_gamma: float = 1.0) -> float:
+    """Multiplier of the base lr for optimiser step `step` (0-based). "step" is torch's StepLR counted
+    in optimiser steps: lr_gamma ** (steps after warm-up // lr_step)."""
     if step < warmup_steps:
         return (step + 1) / warmup_steps
     if scheduler == "constant":
         return 1.0
+    if scheduler == "step":
+        return lr_gamma ** ((step - warmup_steps) // lr_step)
     decay_steps = max(1, total_steps - warmup_steps)
     progress = min(1.0, (step - warmup_steps) / decay_steps)
     return min_ratio + (1.0 - min_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
@@ -61,6 +65,6 @@ def build_scheduler(
     min_ratio = config.min_lr / config.lr  # every group decays to the same fraction of its lr
 
     def factor(step: int) -> float:
-        return lr_factor(step, total_steps, warmup_steps, config.scheduler, min_ratio)
+        return lr_factor(step, total_steps, warmup_steps, config.scheduler, min_ratio, config.lr_step, config.lr_gamma)
 
     return torch.optim.lr_scheduler.LambdaLR(optimizer, factor)

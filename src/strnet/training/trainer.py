@@ -270,8 +270,9 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
     if not tc.dropout:
         disable_dropout(policy)
     bias = initial_distance_bias(config)
-    if bias is not None:  # a resumed run loads its trained bias below
-        nn.init.constant_(policy.distance_output_layer().bias, bias)
+    head = policy.distance_output_layer() if bias is not None else None  # None: a model without a distance head
+    if head is not None:  # a resumed run loads its trained bias below
+        nn.init.constant_(head.bias, bias)
     policy.to(device)
     if tc.sync_batchnorm and ctx.enabled and device.type == "cuda":
         policy = nn.SyncBatchNorm.convert_sync_batchnorm(policy)
@@ -316,7 +317,7 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
                 with torch.autocast(device.type, dtype=dtype) if dtype is not None else nullcontext():
                     metrics = evaluate(net, batches, num_samples=1, seed=tc.seed, goal_mask_prob=config.goal_mask_prob or 0.5)
                 logger.scalars(step, step // steps_per_epoch, f"val/{name}", metrics)
-                say(f"step {step} val/{name}: " + ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if k in ("noise_loss_goal", "bridge_loss_goal", "dist_mse", "gc_action_mse", "action_loss")))
+                say(f"step {step} val/{name}: " + ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if k in ("noise_loss_goal", "bridge_loss_goal", "dist_mse", "gc_action_mse", "action_loss", "cvae_rec_loss")))
         ctx.barrier()
 
     def visualise(batch: dict) -> None:
@@ -327,7 +328,7 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
             cond = net.encode(obs, goal)
             generator = torch.Generator().manual_seed(tc.seed)
             # A prior that samples from the frames themselves (NaviBridger's cVAE) gets them.
-            frames = {"obs_img": obs} if getattr(getattr(net, "prior", None), "needs_observations", False) else {}
+            frames = {"obs_img": obs} if net.sampling_reads_frames else {}
             pred = net.sample_from_cond(cond, 8 if net.capabilities.diffusion else 1, generator, **frames)
             dist_pred = net.predict_distance(cond).squeeze(-1)
         path = plot_samples(
@@ -378,7 +379,8 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
                     window.clear()
                     window_steps, window_time, data_time = 0, time.perf_counter(), 0.0
                 side_start = time.perf_counter()  # visualising, validating and saving do not count as training time
-                if tc.image_log_freq and step % tc.image_log_freq == 0 and ctx.is_main:
+                # Sample plots show a navigation policy's trajectories (not a prior network trained on its own).
+                if tc.image_log_freq and step % tc.image_log_freq == 0 and ctx.is_main and policy.config.navigation:
                     visualise(batch)
                 end_of_epoch = step % steps_per_epoch == 0
                 if tc.eval_freq and ((end_of_epoch and (step // steps_per_epoch) % tc.eval_freq == 0) or last):
