@@ -94,7 +94,7 @@ def complexity_row(policy, num_samples: int = 8) -> dict[str, Any]:
         encoder, in_trunks = trunk_flops(policy, lambda: policy.encode(obs, goal))
         cond = policy.encode(obs, goal)
         denoiser = None
-        if hasattr(policy, "predict_noise"):
+        if policy.capabilities.diffusion:  # a denoiser (DDPM or bridge); a regression policy has none
             sample = torch.zeros(1, int(policy.config.len_traj_pred), 2)
             denoiser, _ = count_flops(lambda: policy.predict_noise(sample, torch.tensor([0]), cond))
         frames = {"obs_img": obs} if getattr(policy, "sampling_reads_frames", False) else {}
