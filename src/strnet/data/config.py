@@ -30,6 +30,7 @@ _SAMPLING_KEYS = {
     "image_size",
     "normalize",
     "context_type",
+    "flip_prob",
 }
 # The sections of a training YAML read as distance ranges: {"min_dist_cat", "max_dist_cat"} each.
 _DISTANCE_SECTIONS = {"distance": "", "action": "action"}
@@ -128,6 +129,8 @@ class SamplingConfig:
     seed: int = 0
     cache_frames: bool = True
     cache_dir: str | None = None
+    # Chance that a training sample is mirrored left-right (frames, goal, lateral labels); 0 = the reference.
+    flip_prob: float = 0.0
 
     def __post_init__(self) -> None:
         owner = "SamplingConfig"
@@ -157,6 +160,8 @@ class SamplingConfig:
         if self.context_type != "temporal":
             raise ValueError(f"{owner}: context_type must be 'temporal' (the only one the reference trains), got {self.context_type!r}")
         _require_int(owner, "seed", self.seed, 0)
+        if isinstance(self.flip_prob, bool) or not isinstance(self.flip_prob, (int, float)) or not 0 <= self.flip_prob <= 1:
+            raise ValueError(f"{owner}: flip_prob must be a number in [0, 1], got {self.flip_prob!r}")
         if self.cache_dir is not None and not isinstance(self.cache_dir, (str, Path)):
             raise ValueError(f"{owner}: cache_dir must be a path or null, got {self.cache_dir!r}")
 

@@ -167,10 +167,18 @@ class GNMDataset(Dataset):
             goal_pos = goal_position_label(poses.position, poses.yaw, t, goal_frame, self.scale)
             distance = distance_label(t, goal_frame, ws, self.max_dist_cat)
         mask = action_mask_label(distance, negative, sampling.min_action_distance, sampling.max_action_distance)
+        if self.split == "train" and sampling.flip_prob > 0:
+            if np.random.default_rng((sampling.seed, self.epoch, i, 1)).uniform() < sampling.flip_prob:
+                obs, goal = obs[:, :, ::-1], goal[:, :, ::-1]
+                actions = actions.copy()
+                actions[:, 1] = -actions[:, 1]
+                if actions.shape[1] == 4:
+                    actions[:, 3] = -actions[:, 3]
+                goal_pos = goal_pos * np.array([1.0, -1.0])
         names = self.index.table.names
         return {
-            "obs_image": frames_to_tensor(obs, sampling.normalize_images),
-            "goal_image": frames_to_tensor(goal, sampling.normalize_images),
+            "obs_image": frames_to_tensor(np.ascontiguousarray(obs), sampling.normalize_images),
+            "goal_image": frames_to_tensor(np.ascontiguousarray(goal), sampling.normalize_images),
             "actions": torch.as_tensor(actions, dtype=torch.float32),
             "distance": torch.tensor(distance, dtype=torch.int64),
             "action_mask": torch.tensor(float(mask), dtype=torch.float32),

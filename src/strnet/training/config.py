@@ -121,6 +121,8 @@ class TrainConfig:
     num_workers: int = 4
     alpha: float = 1e-4
     goal_mask_prob: float | None = None
+    # Diffusion policies: (timestep, noise) draws per sample and step, sharing one encoder pass (1: the reference).
+    noise_draws: int = 1
     # Where the distance head's output starts: "auto" is the middle of the distance label range, a
     # number is that many categories, "none" keeps PyTorch's default (near 0, as the reference).
     distance_bias_init: float | str = "auto"
@@ -181,6 +183,7 @@ class TrainConfig:
         self.seed = _integer("seed", self.seed, 0)
         self.num_workers = _integer("num_workers", self.num_workers, 0)
         self.alpha = _number("alpha", self.alpha, minimum=0.0, maximum=1.0)
+        self.noise_draws = _integer("noise_draws", self.noise_draws, 1)
         if self.goal_mask_prob is not None:
             self.goal_mask_prob = _number("goal_mask_prob", self.goal_mask_prob, minimum=0.0, maximum=1.0)
         if self.distance_bias_init not in ("auto", "none"):

@@ -71,17 +71,20 @@ class Objective(ABC):
 
 
 class DiffusionObjective(Objective):
-    def __init__(self, alpha: float, goal_mask_prob: float, num_train_timesteps: int, len_traj_pred: int) -> None:
+    def __init__(self, alpha: float, goal_mask_prob: float, num_train_timesteps: int, len_traj_pred: int,
+                 noise_draws: int = 1) -> None:
         self.alpha = alpha
         self.goal_mask_prob = goal_mask_prob
         self.num_train_timesteps = num_train_timesteps
         self.len_traj_pred = len_traj_pred
+        self.noise_draws = noise_draws
 
     def draw(self, generator: torch.Generator, batch_size: int) -> dict[str, torch.Tensor]:
+        draws = (self.noise_draws,) if self.noise_draws > 1 else ()
         return {
             "goal_mask": (torch.rand(batch_size, generator=generator) < self.goal_mask_prob).float(),
-            "timesteps": torch.randint(0, self.num_train_timesteps, (batch_size,), generator=generator),
-            "noise": torch.randn(batch_size, self.len_traj_pred, 2, generator=generator),
+            "timesteps": torch.randint(0, self.num_train_timesteps, (batch_size, *draws), generator=generator),
+            "noise": torch.randn(batch_size, *draws, self.len_traj_pred, 2, generator=generator),
         }
 
     def weights(self, batch, draws):
@@ -91,9 +94,17 @@ class DiffusionObjective(Objective):
         cond = policy.encode(batch["obs_image"], batch["goal_image"], draws["goal_mask"])
         deltas = diffusion.waypoints_to_deltas(batch["actions"][..., :2].float())
         clean = diffusion.normalize_deltas(deltas, policy.action_min, policy.action_max)
-        noisy = policy.noise_scheduler.add_noise(clean, draws["noise"], draws["timesteps"])
-        noise_pred = policy.predict_noise(noisy, draws["timesteps"], cond).float()
-        per_sample = F.mse_loss(noise_pred, draws["noise"], reduction="none").mean(dim=(1, 2))
+        noise, timesteps, draw_cond = draws["noise"], draws["timesteps"], cond
+        if self.noise_draws > 1:  # K (timestep, noise) draws per sample share one encoder pass
+            k = self.noise_draws
+            clean = clean.repeat_interleave(k, dim=0)
+            draw_cond = cond.repeat_interleave(k, dim=0)
+            noise, timesteps = noise.flatten(0, 1), timesteps.flatten(0, 1)
+        noisy = policy.noise_scheduler.add_noise(clean, noise, timesteps)
+        noise_pred = policy.predict_noise(noisy, timesteps, draw_cond).float()
+        per_sample = F.mse_loss(noise_pred, noise, reduction="none").mean(dim=(1, 2))
+        if self.noise_draws > 1:
+            per_sample = per_sample.reshape(-1, self.noise_draws).mean(dim=1)
         diffusion_loss = masked_mean(per_sample, batch["action_mask"].float(), weight_means["action"])
         distance_error = (policy.predict_distance(cond).float().squeeze(-1) - batch["distance"].float()) ** 2
         distance_loss = masked_mean(distance_error, 1.0 - draws["goal_mask"], weight_means["distance"])
@@ -244,6 +255,7 @@ def _diffusion(config: Any) -> DiffusionObjective:
         goal_mask_prob=config.goal_mask_prob,
         num_train_timesteps=config.policy.num_diffusion_iters,
         len_traj_pred=config.policy.len_traj_pred,
+        noise_draws=config.train.noise_draws,
     )
 
 

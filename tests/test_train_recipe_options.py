@@ -1,0 +1,80 @@
+"""The CPU recipe's two training options, both off by default (the reference's behaviour):
+
+* `noise_draws: K` gives every sample K (timestep, noise) draws that share one encoder pass; the
+  diffusion term is the mean of the K single-draw terms.
+* `flip_prob: p` mirrors a training sample left-right with probability p: every frame and the goal
+  image flipped, the lateral coordinates of the labels negated, the distance unchanged.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from helpers.training import tiny_config, write_tiny_dataset
+
+from strnet.data.dataset import build_datasets
+from strnet.models.policy import build_policy_from_config
+from strnet.training.config import RunConfig
+from strnet.training.objectives import build_objective
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return write_tiny_dataset(tmp_path_factory.mktemp("recipe"))
+
+
+def test_noise_draws_average_the_single_draw_losses(dataset):
+    config = RunConfig.from_mapping(tiny_config("nomad", dataset, noise_draws=3, alpha=0.25))
+    single = build_objective(RunConfig.from_mapping(tiny_config("nomad", dataset, alpha=0.25)))
+    objective = build_objective(config)
+    torch.manual_seed(0)
+    policy = build_policy_from_config(config.policy).eval()  # eval: dropout off, so the passes agree
+    data = build_datasets(config.datasets, config.sampling, "train")
+    batch = {k: torch.stack([data[i][k] for i in range(4)]) for k in ("obs_image", "goal_image", "actions", "distance", "action_mask")}
+    draws = objective.draw(torch.Generator().manual_seed(0), 4)
+    assert draws["noise"].shape == (4, 3, 8, 2) and draws["timesteps"].shape == (4, 3)
+    means = {k: v.mean() for k, v in objective.weights(batch, draws).items()}
+    with torch.no_grad():
+        out = objective(policy, batch, draws, means)
+        per_draw = [single(policy, batch, {**draws, "noise": draws["noise"][:, k], "timesteps": draws["timesteps"][:, k]}, means)
+                    for k in range(3)]
+    expected = torch.stack([o["diffusion_loss"] for o in per_draw]).mean()
+    torch.testing.assert_close(out["diffusion_loss"], expected, atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(out["dist_loss"], per_draw[0]["dist_loss"])
+    torch.testing.assert_close(out["loss"], 0.25 * out["dist_loss"] + 0.75 * expected, atol=1e-6, rtol=1e-5)
+
+
+def test_one_noise_draw_keeps_the_reference_draws(dataset):
+    objective = build_objective(RunConfig.from_mapping(tiny_config("nomad", dataset)))
+    draws = objective.draw(torch.Generator().manual_seed(0), 4)
+    assert draws["noise"].shape == (4, 8, 2) and draws["timesteps"].shape == (4,)
+
+
+def test_flip_mirrors_frames_and_lateral_labels(dataset):
+    plain = RunConfig.from_mapping(tiny_config("vint", dataset))
+    flipped = RunConfig.from_mapping(tiny_config("vint", dataset, flip_prob=1.0))
+    a = build_datasets(plain.datasets, plain.sampling, "train")
+    b = build_datasets(flipped.datasets, flipped.sampling, "train")
+    for i in (0, 7, len(a) - 1):
+        x, y = a[i], b[i]
+        torch.testing.assert_close(y["obs_image"], x["obs_image"].flip(-1))
+        torch.testing.assert_close(y["goal_image"], x["goal_image"].flip(-1))
+        torch.testing.assert_close(y["actions"][:, [0, 2]], x["actions"][:, [0, 2]])  # x, cos(yaw)
+        torch.testing.assert_close(y["actions"][:, [1, 3]], -x["actions"][:, [1, 3]])  # y, sin(yaw)
+        torch.testing.assert_close(y["goal_pos"], x["goal_pos"] * torch.tensor([1.0, -1.0]))
+        assert y["distance"] == x["distance"] and y["action_mask"] == x["action_mask"]
+    # A test split is never flipped; a probability of 0.5 flips about half of the training samples.
+    test_plain, test_flipped = build_datasets(plain.datasets, plain.sampling, "test"), build_datasets(flipped.datasets, flipped.sampling, "test")
+    torch.testing.assert_close(test_flipped[0]["obs_image"], test_plain[0]["obs_image"])
+    half = build_datasets(RunConfig.from_mapping(tiny_config("vint", dataset, flip_prob=0.5)).datasets,
+                          RunConfig.from_mapping(tiny_config("vint", dataset, flip_prob=0.5)).sampling, "train")
+    flips = sum(not torch.equal(half[i]["obs_image"], a[i]["obs_image"]) for i in range(0, len(a), 3))
+    assert 0.25 < flips / len(range(0, len(a), 3)) < 0.75
+
+
+def test_flip_prob_out_of_range_names_the_key(dataset):
+    with pytest.raises(ValueError, match="flip_prob"):
+        RunConfig.from_mapping(tiny_config("nomad", dataset, flip_prob=1.5))
+    with pytest.raises(ValueError, match="noise_draws"):
+        RunConfig.from_mapping(tiny_config("nomad", dataset, noise_draws=0))
