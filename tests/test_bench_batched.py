@@ -10,17 +10,24 @@ import strnet
 from strnet.evaluation.agents import AGENTS
 from strnet.evaluation.batched_runner import build_agents, run_tasks_batched
 from strnet.evaluation.policy_agent import NavigationConfig, PolicyAgent
-from strnet.evaluation.runner import run_tasks
-from strnet.evaluation.tasks import build_task
+from strnet.evaluation.runner import run_episode, run_tasks
+from strnet.evaluation.tasks import build_task, make_episode
 from strnet.sim.env import NavSim, SimConfig
 
 TIMINGS = ("agent_time_s", "sim_time_s")
 CONFIG = SimConfig(image_size=(32, 32))
+MAX_STEPS = 12  # keeps untrained policies' episodes brief
 
 
 def short(name, env, episodes):
-    # A short time limit keeps untrained policies' episodes brief.
-    return dataclasses.replace(build_task(name, env, episodes=episodes), min_time_s=3.0, time_factor=1.05)
+    return build_task(name, env, episodes=episodes)
+
+
+def sequential_capped(agent, tasks):
+    """The sequential runner's records with every episode capped at MAX_STEPS control steps."""
+    sim = NavSim(CONFIG, render=True)
+    return [run_episode(sim, agent, dataclasses.replace(make_episode(t, i, CONFIG), max_steps=MAX_STEPS))
+            for t in tasks for i in range(t.episodes)]
 
 
 def same_records(sequential, batched):
@@ -32,7 +39,8 @@ def same_records(sequential, batched):
 
 
 def test_batched_expert_equals_sequential():
-    tasks = [short("basic", "indoor", 2), short("noisy_subgoal", "outdoor", 1)]
+    tasks = [short("basic", "indoor", 2), short("basic", "outdoor", 1)]
+    # The expert's whole episodes through the sequential runner itself.
     sequential = run_tasks(NavSim(CONFIG, render=True), AGENTS.build("expert"), tasks, progress=False)
     agents, _, batcher = build_agents("expert", 2)
     assert batcher is None
@@ -48,9 +56,8 @@ def test_batched_policy_equals_sequential(arch, extra):
     policy = strnet.build_policy(arch, image_size=[32, 32], context_size=2, obs_encoder="convnet-small",
                                  trunk_norm="batch", **extra).eval()
     tasks = [short("basic", "indoor", 2), short("noisy_subgoal", "outdoor", 1)]
-    agent = PolicyAgent(policy, NavigationConfig(num_samples=2))
-    sequential = run_tasks(NavSim(CONFIG, render=True), agent, tasks, progress=False)
-    agents, _, batcher = build_agents("tiny", 3, num_samples=2, policy=policy)
-    batched = run_tasks_batched(agents, tasks, CONFIG, batcher=batcher, progress=False)
+    sequential = sequential_capped(PolicyAgent(policy, NavigationConfig(num_samples=2)), tasks)
+    agents, _, batcher = build_agents("tiny", 2, num_samples=2, policy=policy)
+    batched = run_tasks_batched(agents, tasks, CONFIG, batcher=batcher, progress=False, max_steps=MAX_STEPS)
     same_records(sequential, batched)
     assert batcher.queries > batcher.calls  # queries of several episodes were answered together

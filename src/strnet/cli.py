@@ -80,6 +80,7 @@ COMMAND_MODULES = [
     "strnet.evaluation.eval_command",
     "strnet.deploy.commands",
     "strnet.quickstart",
+    "strnet.evaluation.experiment",
 ]
 
 

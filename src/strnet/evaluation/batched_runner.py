@@ -262,6 +262,7 @@ def _Biased(unet):
 
 def _worker(conn, sim_config, render: bool) -> None:
     """Serve one simulator: ("start", (task, index, privileged)), ("step", (v, w, done)), ("record", args)."""
+    import dataclasses
     import os
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -275,8 +276,11 @@ def _worker(conn, sim_config, render: bool) -> None:
         command, payload = conn.recv()
         try:
             if command == "start":
-                task, index, privileged = payload
-                loop = EpisodeLoop(sim, make_episode(task, index, sim.config), privileged)
+                task, index, privileged, max_steps = payload
+                episode = make_episode(task, index, sim.config)
+                if max_steps is not None and episode.max_steps > max_steps:
+                    episode = dataclasses.replace(episode, max_steps=max_steps)
+                loop = EpisodeLoop(sim, episode, privileged)
                 conn.send((True, loop.start()))
             elif command == "step":
                 conn.send((True, loop.advance(*payload)))
@@ -320,9 +324,10 @@ class _Worker:
 
 def run_tasks_batched(agents: Sequence, tasks: Iterable, sim_config, episodes: int | None = None,
                       batcher: CallBatcher | None = None, on_record: Callable[[dict], None] | None = None,
-                      progress: bool = True, render: bool = True) -> list[dict[str, Any]]:
+                      progress: bool = True, render: bool = True, max_steps: int | None = None) -> list[dict[str, Any]]:
     """Every task's episodes with len(agents) episodes live at once; -> records in sequential order.
 
+    `max_steps` caps every episode's control steps (short runs such as the experiment's smoke scale).
     `agents`: one agent per slot (policy agents built on `batcher.proxy(slot)`, see `build_agents`);
     `batcher`: the CallBatcher behind them (None for agents without a policy).
     """
@@ -347,7 +352,7 @@ def run_tasks_batched(agents: Sequence, tasks: Iterable, sim_config, episodes: i
                 nonlocal next_episode
                 task, index = queue[next_episode]
                 next_episode += 1
-                workers[slot].send("start", (task, index, agents[slot].privileged))
+                workers[slot].send("start", (task, index, agents[slot].privileged, max_steps))
                 live[slot] = {"task": task, "index": index, "agent_time": 0.0, "starting": True}
 
             for slot in range(len(workers)):

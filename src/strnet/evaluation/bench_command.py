@@ -31,6 +31,9 @@ def register(subparsers) -> None:
     p.add_argument("--plots", type=int, default=6, help="episodes plotted per task and environment (0: none)")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads for a policy (1 avoids contention with the software renderer's threads)")
+    p.add_argument("--batch-episodes", type=int, default=1,
+                   help="episodes run at once: simulators in worker processes, one batched policy call per query and step "
+                        "(strnet.evaluation.batched_runner; 1: the sequential runner)")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--overwrite", action="store_true", help="write into a non-empty --out folder, replacing its results")
     p.set_defaults(func=run)
@@ -71,13 +74,27 @@ def run(args) -> int:
     import torch
 
     torch.set_num_threads(args.threads)
-    agent, label = build_agent(args.policy, args.arch, args.device, args.num_samples, args.localisation)
-    sim = NavSim(SimConfig(image_size=tuple(args.image_size)), render=True)
+    if args.batch_episodes < 1:
+        raise ValueError(f"--batch-episodes must be >= 1, got {args.batch_episodes}")
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / "episodes.jsonl", "w") as f:
-        records = run_tasks(sim, agent, tasks, on_record=lambda r: (f.write(json.dumps(r) + "\n"), f.flush()),
-                            progress=not args.no_progress)
+    if args.batch_episodes > 1:
+        from strnet.evaluation.batched_runner import build_agents, run_tasks_batched
+
+        agents, label, batcher = build_agents(args.policy, args.batch_episodes, args.arch, args.device, args.num_samples,
+                                              args.localisation)
+        agent = agents[0]
+        out.mkdir(parents=True, exist_ok=True)
+        with open(out / "episodes.jsonl", "w") as f:
+            records = run_tasks_batched(agents, tasks, SimConfig(image_size=tuple(args.image_size)), batcher=batcher,
+                                        on_record=lambda r: (f.write(json.dumps(r) + "\n"), f.flush()),
+                                        progress=not args.no_progress)
+    else:
+        agent, label = build_agent(args.policy, args.arch, args.device, args.num_samples, args.localisation)
+        sim = NavSim(SimConfig(image_size=tuple(args.image_size)), render=True)
+        out.mkdir(parents=True, exist_ok=True)
+        with open(out / "episodes.jsonl", "w") as f:
+            records = run_tasks(sim, agent, tasks, on_record=lambda r: (f.write(json.dumps(r) + "\n"), f.flush()),
+                                progress=not args.no_progress)
     rows = write_summary(out, records, title=f"strnet bench: {label}", localisation=agent.localisation)
     if args.plots > 0:
         for task in tasks:

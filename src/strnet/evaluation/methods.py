@@ -20,12 +20,14 @@ class Method:
     arch: str
     overrides: dict[str, Any] = field(default_factory=dict)
     cpu: dict[str, Any] = field(default_factory=dict)  # the CPU presets' architecture settings for this method
+    train: dict[str, Any] = field(default_factory=dict)  # training keys the method needs beyond the shared recipe
 
 
 # cpu_strnet.yaml uses one spatio-temporal block (docs/design.md, "CPU training recipe").
 _ONE_BLOCK = {"gnn_layers": 1, "K_list": [8]}
 METHODS: tuple[Method, ...] = (
-    Method("vint", "ViNT", "vint"),
+    # ViNT: the presets' data has no yaw labels, and it cannot mask its goal.
+    Method("vint", "ViNT", "vint", {}, {"learn_angle": False}, {"goal_mask_prob": 0}),
     Method("nomad", "NoMaD", "nomad"),
     Method("nomad-0", "NoMaD-0", "nomad", {"context_size": 0}),
     Method("navibridger", "NaviBridger", "navibridger", {"prior_policy": "gaussian"}),
