@@ -6,8 +6,9 @@ episode at a time in this process, as `strnet bench` without --batch-episodes) a
 worker processes, one batched policy call per query kind and control step). Wall time includes
 building every episode's scene and, for the batched runner, starting its worker processes. The two
 runs alternate for `--rounds` rounds, so a change in machine load hits both; the ratio is of the summed
-times. Every episode's record is compared between the two runners (metrics, outcome, trajectory);
-differences are counted and printed.
+times. Every episode's record is compared between the two runners: per-episode metrics (outcome,
+steps, collisions; path length, SPL and final distance within 1e-5) and, separately, any difference at
+all (batched kernels round differently, so poses may differ in their last digits).
 
 The policy is a checkpoint (`--policy RUN`) or, by default, an untrained policy with the CPU preset's
 architecture (32 x 32 images, convnet-small trunk, STRNet with one block): the time per control step
@@ -41,15 +42,22 @@ def build_preset_policy(arch: str, image_size: int):
                                trunk_norm="batch", **PRESET_ARCHS.get(arch, {})).eval()
 
 
-def compare(sequential: list[dict], batched: list[dict]) -> list[str]:
-    """Episodes whose records differ (timings aside), as 'task/env/episode: keys'."""
+def compare(sequential: list[dict], batched: list[dict]) -> tuple[list[str], list[str]]:
+    """-> (episodes whose records differ at all, timings aside; episodes whose outcome, steps or
+    collisions differ, or whose path length / SPL / final distance differ by more than 1e-5)."""
     skip = {"agent_time_s", "sim_time_s"}
-    out = []
+    floats = {"path_length", "spl", "final_distance"}
+    exact, metric = [], []
     for a, b in zip(sequential, batched):
+        where = f"{a['task']}/{a['env']}/{a['episode']}"
         keys = [k for k in a if k not in skip and a[k] != b.get(k)]
         if keys:
-            out.append(f"{a['task']}/{a['env']}/{a['episode']}: {', '.join(keys)}")
-    return out
+            exact.append(f"{where}: {', '.join(keys)}")
+        bad = [k for k in ("success", "failure", "steps", "collisions") if a[k] != b[k]]
+        bad += [k for k in floats if abs(float(a[k]) - float(b[k])) > 1e-5]
+        if bad:
+            metric.append(f"{where}: {', '.join(bad)}")
+    return exact, metric
 
 
 def main() -> int:
@@ -87,6 +95,7 @@ def main() -> int:
     load_before = os.getloadavg()
     seq_time = bat_time = 0.0
     mismatches: list[str] = []
+    metric_mismatches: list[str] = []
     steps = 0
     for round_index in range(args.rounds):
         torch.set_num_threads(args.threads)
@@ -106,7 +115,9 @@ def main() -> int:
         bat_time += elapsed
         print(f"round {round_index}: batched ({args.batch_episodes} live) {count} episodes in {elapsed:.1f} s "
               f"({batcher.queries} queries in {batcher.calls} backend calls)", flush=True)
-        mismatches += compare(sequential, batched)
+        exact, metric = compare(sequential, batched)
+        mismatches += exact
+        metric_mismatches += metric
         steps += sum(r["steps"] for r in sequential)
     load_after = os.getloadavg()
     total = count * args.rounds
@@ -120,7 +131,11 @@ def main() -> int:
     print(f"sequential (threads {args.threads}): {seq_rate:.2f} episodes/min")
     print(f"batched ({args.batch_episodes} live episodes, threads {args.batched_threads}): {bat_rate:.2f} episodes/min")
     print(f"speed-up: {bat_rate / seq_rate:.2f}x")
-    print(f"episodes whose records differ: {len(mismatches)} of {total}")
+    print(f"episodes whose per-episode metrics differ (outcome, steps, collisions; lengths beyond 1e-5): "
+          f"{len(metric_mismatches)} of {total}")
+    for line in metric_mismatches:
+        print(f"  {line}")
+    print(f"episodes whose records differ in any way (float rounding included): {len(mismatches)} of {total}")
     for line in mismatches:
         print(f"  {line}")
     return 0

@@ -3,6 +3,8 @@ calls gives the sequential runner's per-episode records (metrics, outcome, traje
 
 import dataclasses
 
+import numpy as np
+
 import pytest
 import torch
 
@@ -15,6 +17,8 @@ from strnet.evaluation.tasks import build_task, make_episode
 from strnet.sim.env import NavSim, SimConfig
 
 TIMINGS = ("agent_time_s", "sim_time_s")
+FLOATS = ("path_length", "spl", "final_distance", "trajectory", "learned_top1")
+POSES = ("trajectory",)
 CONFIG = SimConfig(image_size=(32, 32))
 MAX_STEPS = 12  # keeps untrained policies' episodes brief
 
@@ -31,11 +35,19 @@ def sequential_capped(agent, tasks):
 
 
 def same_records(sequential, batched):
+    """Outcomes, steps and collisions equal; lengths and poses equal to float rounding: batched kernels
+    round differently from unbatched ones (~1e-6 in the encoder's outputs), which moves a pose by ~1e-8 m
+    (and may flip the third decimal of a pose rounded for the record)."""
     assert len(sequential) == len(batched)
     for a, b in zip(sequential, batched):
-        a = {k: v for k, v in a.items() if k not in TIMINGS}
-        b = {k: v for k, v in b.items() if k not in TIMINGS}
-        assert a == b, (a["task"], a["episode"], {k: (a[k], b[k]) for k in a if a[k] != b[k]})
+        where = (a["task"], a["env"], a["episode"])
+        for key in a:
+            if key in TIMINGS:
+                continue
+            if key in FLOATS:
+                assert np.allclose(a[key], b[key], rtol=0, atol=2e-3 if key in POSES else 1e-5), (where, key, a[key], b[key])
+            else:
+                assert a[key] == b[key], (where, key, a[key], b[key])
 
 
 def test_batched_expert_equals_sequential():
