@@ -14,8 +14,8 @@ one episode. Here `batch_episodes` episodes are live at once:
   Navigator's code is not changed or copied: it makes the same calls in the same order as it does alone.
 - DDPM sampling is batched across episodes with each episode's own generator: every episode draws its
   initial noise and its per-step noise from its own generator in the order the sequential sampler
-  draws them, and only the noise predictions (the UNet) run batched. A policy without the cached DDPM
-  sampler (a bridge or a regression head) samples per episode.
+  draws them, and only the noise predictions (the UNet) run batched. A policy that does not declare a
+  DDPM sampler (`policy.capabilities.sampler`: a bridge or a regression head) samples per episode.
 
 Records come back in the sequential runner's order (task by task, episode by episode), and `on_record`
 sees them in that order too. Batched kernels round differently from unbatched ones (oneDNN and the
@@ -69,11 +69,11 @@ class _SlotBackend:
     def predict_distance(self, cond):
         return self._call("predict_distance", cond)
 
-    def sample(self, cond, num_samples, generator=None):
-        return self._call("sample", cond, num_samples, generator)
+    def sample(self, cond, num_samples, generator=None, obs_img=None):
+        return self._call("sample", cond, num_samples, generator, obs_img)
 
-    def sample_reference(self, cond, num_samples, generator=None):
-        return self._call("sample_reference", cond, num_samples, generator)
+    def sample_reference(self, cond, num_samples, generator=None, obs_img=None):
+        return self._call("sample_reference", cond, num_samples, generator, obs_img)
 
 
 class CallBatcher:
@@ -185,10 +185,17 @@ class CallBatcher:
             goal_tokens = np.concatenate([c[1] for c in calls])
             mask = None if calls[0][2] is None else np.concatenate([c[2] for c in calls])
             return _split(backend.fuse(tokens, goal_tokens, mask), sizes)
-        if method == "sample" and getattr(backend, "sampler", None) is not None and len(calls) > 1:
+        if method == "sample" and len(calls) > 1 and self._batched_ddpm():
             return self._sample_ddpm(calls)
         self.calls += len(calls) - 1
         return [getattr(backend, method)(*c) for c in calls]
+
+    def _batched_ddpm(self) -> bool:
+        """Whether sampling can be batched here: a DDPM policy behind the cached sampler, not reading frames."""
+        backend = self.backend
+        capabilities = getattr(backend.policy, "capabilities", None)
+        return (getattr(capabilities, "sampler", None) == "ddpm" and getattr(backend, "sampler", None) is not None
+                and not getattr(backend, "sampling_reads_frames", False))
 
     def _sample_ddpm(self, calls: list[tuple]) -> list[np.ndarray]:
         """DDPM sampling for several episodes' conditions (each (1, D)), each with its own generator.
