@@ -421,7 +421,10 @@ PAPER_CELLS = {"indoor basic": [("basic", "indoor")], "outdoor adaptation": [("a
 
 def ordering_lines(results: Results) -> list[str]:
     lines = []
-    for name, paper in PAPER_SR.items():
+    for name, paper_all in PAPER_SR.items():
+        paper = {m: v for m, v in paper_all.items() if m in results.labels}  # the methods of this run
+        if len(paper) < 2:
+            continue
         ours = {m: float(np.mean(results.pooled(m, PAPER_CELLS[name], "success") or [np.nan])) for m in paper}
         paper_order = sorted(paper, key=lambda m: -paper[m])
         our_order = sorted(ours, key=lambda m: -ours[m])
