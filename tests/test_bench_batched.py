@@ -73,3 +73,34 @@ def test_batched_policy_equals_sequential(arch, extra):
     batched = run_tasks_batched(agents, tasks, CONFIG, batcher=batcher, progress=False, max_steps=MAX_STEPS)
     same_records(sequential, batched)
     assert batcher.queries > batcher.calls  # queries of several episodes were answered together
+
+
+def test_call_batcher_answers_as_the_backend_alone():
+    """Queries of three agents answered in batches equal each agent's queries answered alone; DDPM
+    samples drawn with each agent's own generator are identical."""
+    from strnet.deploy.backend import TorchBackend
+    from strnet.evaluation.batched_runner import CallBatcher
+
+    torch.manual_seed(0)
+    policy = strnet.build_policy("nomad", image_size=[32, 32], context_size=1, obs_encoder="convnet-small",
+                                 trunk_norm="batch").eval()
+    backend = TorchBackend(policy)
+    batcher = CallBatcher(backend)
+    rng = np.random.default_rng(0)
+    inputs = {slot: (rng.standard_normal((k, 3, 32, 32)).astype(np.float32), rng.standard_normal((k, 3, 32, 32)).astype(np.float32))
+              for slot, k in enumerate((1, 3, 5))}
+
+    def step(b, slot):
+        current, goals = inputs[slot]
+        tokens = np.repeat(b.encode_observations(current[:2] if len(current) > 1 else np.repeat(current, 2, 0))[None], len(goals), 0)
+        cond = b.fuse(tokens, b.encode_goals(current, goals), np.zeros(len(goals), dtype=np.int64))
+        distances = b.predict_distance(cond)
+        return cond, distances, b.sample(cond[:1], 3, b.make_generator(slot))
+
+    alone = {slot: step(backend, slot) for slot in inputs}
+    together = batcher.run({slot: (lambda s=slot: step(batcher.proxy(s), s)) for slot in inputs})
+    assert batcher.calls < batcher.queries
+    for slot in inputs:
+        for a, b in zip(alone[slot][:2], together[slot][:2]):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-5)
+        np.testing.assert_allclose(alone[slot][2], together[slot][2], rtol=0, atol=1e-5)

@@ -219,7 +219,8 @@ class CallBatcher:
             timesteps = scheduler.timesteps.to(device)
             biases = [unet.film_biases(timesteps, c.expand(len(timesteps), -1)) for c in conds]  # per call [(T, C)]
             xs = []
-            for c, (_, _, generator) in zip(conds, calls):
+            for c, call in zip(conds, calls):
+                generator = call[2]  # (cond, num_samples, generator, obs_img)
                 gen_device = generator.device if generator is not None else c.device
                 xs.append(torch.randn(shape, generator=generator, device=gen_device, dtype=c.dtype).to(device))
             for i, t in enumerate(scheduler.timesteps):
