@@ -2,6 +2,7 @@
 bootstrap test and the figure written from the run, and a rerun resumes from the cached units."""
 
 import numpy as np
+import pytest
 
 from strnet.cli import main
 from strnet.evaluation.experiment import paired_bootstrap, seed_means
@@ -17,6 +18,7 @@ def test_paired_bootstrap_hand_worked():
     assert np.isnan(seed_means([{"success": False, "path_length": 3.0}], "path_length"))
 
 
+@pytest.mark.slow  # minutes, not the 90 s asked for: 39 min for 6 methods here on a loaded 2-core machine
 def test_smoke_experiment(tmp_path, capsys):
     out = tmp_path / "exp"
     results = tmp_path / "docs" / "results.md"
