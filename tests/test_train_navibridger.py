@@ -67,9 +67,7 @@ def test_resume_is_exact(model_type, extra, tmp_path):
     """N steps straight == N/2 steps, then `strnet train --resume` (atol 0), as tests/test_train_resume.py checks for
     NoMaD: here the bridge's draws (sigma, bridge noise, the handcraft prior's per-sample seed, the states head) and
     the cVAE prior's KL annealing count must all come back from the checkpoint."""
-    from helpers.training import run_cli, train_rows, write_yaml
-
-    from strnet.training import checkpoint as ckpt
+    from helpers.training import assert_resumed_equals_straight, run_cli, write_yaml
 
     data = write_tiny_dataset(tmp_path, num_trajectories=5, length=16, train_frac=0.6)
     steps = 6
@@ -78,13 +76,6 @@ def test_resume_is_exact(model_type, extra, tmp_path):
     run_cli(["train", "-c", str(config), "--run-dir", str(straight)])
     run_cli(["train", "-c", str(config), "--run-dir", str(resumed), "--stop-after", str(steps // 2)])
     run_cli(["train", "--resume", str(resumed)])
-    a, b = ckpt.load_checkpoint(straight), ckpt.load_checkpoint(resumed)
-    assert a["folder"].name == b["folder"].name == ckpt.checkpoint_name(steps)
-    for part in ("model", "ema"):
-        assert a[part].keys() == b[part].keys()
-        for key in a[part]:
-            assert torch.equal(a[part][key], b[part][key]), f"{part} {key} differs after resume"
-    assert torch.equal(a["state"]["draw_generator"], b["state"]["draw_generator"])
-    assert train_rows(straight) == train_rows(resumed) and sorted(train_rows(resumed)) == list(range(1, steps + 1))
+    _, b = assert_resumed_equals_straight(straight, resumed, steps)
     if model_type == "cvae":
         assert int(b["model"]["loss_calls"]) == steps

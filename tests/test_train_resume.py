@@ -8,9 +8,8 @@ the schedule and the EMA.
 from __future__ import annotations
 
 import pytest
-import torch
 
-from helpers.training import run_cli, tiny_config, train_rows, write_tiny_dataset, write_yaml
+from helpers.training import assert_resumed_equals_straight, run_cli, tiny_config, write_tiny_dataset, write_yaml
 
 from strnet.training import checkpoint as ckpt
 from strnet.training.config import RunConfig
@@ -32,18 +31,9 @@ def test_resume_is_exact(tmp_path):
     assert ckpt.load_checkpoint(resumed)["state"]["step"] == steps // 2
     run_cli(["train", "--resume", str(resumed)])
 
-    a = ckpt.load_checkpoint(straight)
-    b = ckpt.load_checkpoint(resumed)
-    assert a["folder"].name == b["folder"].name == ckpt.checkpoint_name(steps)
-    for part in ("model", "ema"):
-        assert a[part].keys() == b[part].keys()
-        for key in a[part]:
-            assert torch.equal(a[part][key], b[part][key]), f"{part} {key} differs after resume"
-    assert torch.equal(a["state"]["draw_generator"], b["state"]["draw_generator"])
+    # Weights, draw generator and the logged losses agree step by step; the resumed log has no duplicate rows.
+    a, b = assert_resumed_equals_straight(straight, resumed, steps)
     assert a["state"]["ema_updates"] == b["state"]["ema_updates"] == steps
-    # The logged losses agree step by step, and the resumed log has no duplicate rows.
-    assert train_rows(straight) == train_rows(resumed)
-    assert sorted(train_rows(resumed)) == list(range(1, steps + 1))
     assert (resumed / "images" / f"train_{ckpt.checkpoint_name(8)}.png").is_file()
 
 

@@ -85,3 +85,22 @@ def val_rows(run_dir: Path, metric: str, dataset: str = "recon") -> dict[int, fl
     from strnet.training.loggers import read_metrics
 
     return {r["step"]: r["value"] for r in read_metrics(run_dir) if r["split"] == f"val/{dataset}" and r["metric"] == metric}
+
+
+def assert_resumed_equals_straight(straight: Path, resumed: Path, steps: int) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The final checkpoints of a straight and a resumed run hold identical weights (model and EMA) and
+    draw generator, at step `steps`, and their logged losses agree step by step; returns both checkpoints."""
+    import torch
+
+    from strnet.training import checkpoint as ckpt
+
+    a, b = ckpt.load_checkpoint(straight), ckpt.load_checkpoint(resumed)
+    assert a["folder"].name == b["folder"].name == ckpt.checkpoint_name(steps)
+    for part in ("model", "ema"):
+        assert a[part].keys() == b[part].keys()
+        for key in a[part]:
+            assert torch.equal(a[part][key], b[part][key]), f"{part} {key} differs after resume"
+    assert torch.equal(a["state"]["draw_generator"], b["state"]["draw_generator"])
+    assert train_rows(straight) == train_rows(resumed)
+    assert sorted(train_rows(resumed)) == list(range(1, steps + 1))
+    return a, b
