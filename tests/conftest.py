@@ -82,10 +82,3 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(previous)
-
-
-def pytest_collection_modifyitems(config, items):
-    """Files with slow tests first (order within a file kept): the workers of scripts/test.sh take
-    whole files in this order, so the long ones start early instead of ending the run one by one."""
-    slow_files = {item.path for item in items if item.get_closest_marker("slow")}
-    items.sort(key=lambda item: item.path not in slow_files)
