@@ -64,14 +64,13 @@ class PolicyAgent(Agent):
 
     def reset(self, info: EpisodeInfo) -> None:
         from strnet.deploy.navigator import Navigator
-        from strnet.deploy.robot_config import RobotConfig
         from strnet.deploy.topomap import Topomap
 
         super().reset(info)
         if not info.node_images:
             raise ValueError("PolicyAgent needs topological-map node images in EpisodeInfo.node_images")
-        robot = info.robot
-        config = dataclasses.replace(self.navigation, robot=RobotConfig(max_v=robot.max_v, max_w=robot.max_w, frame_rate=robot.frame_rate))
+        # The policy is deployed with the simulated robot's limits and control rate (one RobotConfig).
+        config = dataclasses.replace(self.navigation, robot=info.robot)
         self.noise = SubgoalNoise(info.task.subgoal_noise_prob, info.task.subgoal_noise_max, np.random.default_rng([info.seed, 17]))
         self.navigator = Navigator(self.backend, config, seed=int(info.seed), subgoal_hook=self.noise)
         self.navigator.reset(Topomap(images=[np.asarray(img) for img in info.node_images]))

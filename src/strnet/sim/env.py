@@ -14,14 +14,14 @@ import numpy as np
 from strnet.sim.collision import CollisionWorld, ContactCounter, StuckDetector
 from strnet.sim.layout import SceneLayout
 from strnet.sim.planner import OccupancyGrid, PlannerConfig
-from strnet.sim.robot import RobotConfig, clip_command, move_robot
+from strnet.sim.robot import SIMULATED_ROBOT, RobotConfig, clip_command, move_robot
 
 
 @dataclass(frozen=True)
 class SimConfig:
     """Robot, observation size (width, height), planner grid and stuck rule (seconds, metres)."""
 
-    robot: RobotConfig = field(default_factory=RobotConfig)
+    robot: RobotConfig = SIMULATED_ROBOT
     image_size: tuple[int, int] = (96, 96)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     stuck_seconds: float = 10.0

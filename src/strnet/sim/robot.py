@@ -3,42 +3,24 @@
 `integrate_unicycle` is the exact arc solution of x' = v cos(yaw), y' = v sin(yaw), yaw' = w.
 `move_robot` advances one control period in sub-steps and stops the robot at first contact (the
 largest collision-free fraction of the sub-step, found by bisection), as a bumper-stopped base would.
+The robot's limits, body and control rate are `strnet.robot.RobotConfig` (one class for the simulator
+and deployment); `SIMULATED_ROBOT` is the simulated base.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
+from strnet.robot import RobotConfig
 from strnet.sim.collision import CollisionWorld
 from strnet.sim.geometry import wrap_angle
 
+__all__ = ["RobotConfig", "SIMULATED_ROBOT", "integrate_unicycle", "clip_command", "move_robot"]
 
-@dataclass(frozen=True)
-class RobotConfig:
-    """Body, camera and limits. Defaults: a small indoor/outdoor base (LoCoBot/Jackal-like), 4 Hz control."""
 
-    radius: float = 0.2
-    camera_height: float = 0.5
-    fov_deg: float = 75.0
-    max_v: float = 0.5
-    max_w: float = 1.0
-    frame_rate: float = 4.0
-    substeps: int = 5
-
-    def __post_init__(self) -> None:
-        for name in ("radius", "camera_height", "max_v", "max_w", "frame_rate"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"robot {name} must be positive, got {getattr(self, name)}")
-        if not 10.0 <= self.fov_deg <= 150.0:
-            raise ValueError(f"robot fov_deg must be in [10, 150], got {self.fov_deg}")
-        if self.substeps < 1:
-            raise ValueError(f"robot substeps must be >= 1, got {self.substeps}")
-
-    @property
-    def dt(self) -> float:
-        return 1.0 / self.frame_rate
+# The simulated base: a small indoor/outdoor robot (LoCoBot/Jackal-like) at 4 Hz control, faster than the
+# reference robot.yaml's limits that are RobotConfig's defaults (datasets and benchmarks are made with it).
+SIMULATED_ROBOT = RobotConfig(max_v=0.5, max_w=1.0)
 
 
 def integrate_unicycle(pose: np.ndarray, v: float, w: float, dt: float) -> np.ndarray:
