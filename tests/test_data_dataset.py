@@ -209,11 +209,11 @@ def test_packaged_data_config_has_reference_values():
 @pytest.mark.parametrize(
     "kwargs,match",
     [
-        ({"end_slack": -1}, "end_slack must be an integer >= 0, got -1"),
-        ({"goals_per_obs": 0}, "goals_per_obs must be an integer >= 1, got 0"),
-        ({"waypoint_spacing": 1.5}, "waypoint_spacing must be an integer >= 1, got 1.5"),
-        ({"negative_mining": "yes"}, "negative_mining must be true or false, got 'yes'"),
-        ({"weight": 0}, "weight must be a positive number, got 0"),
+        ({"end_slack": -1}, "end_slack=-1 is invalid; expected an integer >= 0"),
+        ({"goals_per_obs": 0}, "goals_per_obs=0 is invalid; expected an integer >= 1"),
+        ({"waypoint_spacing": 1.5}, "waypoint_spacing=1.5 is invalid; expected an integer >= 1"),
+        ({"negative_mining": "yes"}, "negative_mining='yes' is invalid; expected true or false"),
+        ({"weight": 0}, "weight=0 is invalid; expected a positive number"),
         ({"extra": {"goals_per_ob": 2}}, r"unknown key\(s\) \['goals_per_ob'\]"),
     ],
 )
@@ -231,10 +231,10 @@ def test_unknown_dataset_needs_metric_spacing():
 @pytest.mark.parametrize(
     "kwargs,match",
     [
-        ({"image_size": [96]}, r"image_size must be \[width, height\]"),
-        ({"min_dist_cat": 5, "max_dist_cat": 2}, r"distance.min_dist_cat \(5\) must be <= distance.max_dist_cat \(2\)"),
-        ({"len_traj_pred": 0}, "len_traj_pred must be an integer >= 1, got 0"),
-        ({"context_type": "randomized"}, "context_type must be 'temporal'"),
+        ({"image_size": [96]}, r"image_size=\[96\] is invalid; expected \[width, height\]"),
+        ({"min_dist_cat": 5, "max_dist_cat": 2}, "distance.min_dist_cat=5 is invalid; expected at most distance.max_dist_cat=2"),
+        ({"len_traj_pred": 0}, "len_traj_pred=0 is invalid; expected an integer >= 1"),
+        ({"context_type": "randomized"}, "context_type='randomized' is invalid; expected 'temporal'"),
     ],
 )
 def test_sampling_config_errors(kwargs, match):

@@ -8,6 +8,9 @@ from pathlib import Path
 import pytest
 import torch
 
+from strnet.config import make_policy_config
+from strnet.data.config import POLICY_KEYS, SamplingConfig
+from strnet.robot import RobotConfig
 from strnet.training.config import RunConfig, TrainConfig, apply_overrides, load_run_config
 from strnet.training.ema import EMA
 from strnet.training.optim import lr_factor
@@ -120,3 +123,31 @@ def test_goal_masked_samples_do_not_train_the_distance_head():
     with torch.no_grad():
         error = (policy.predict_distance(policy.encode(batch["obs_image"][:1], batch["goal_image"][:1], torch.zeros(1))) - 3) ** 2
     assert loss["dist_loss"].item() == pytest.approx(float(error) * 0.5 / (0.5 + 1e-2), rel=1e-5)
+
+
+def test_the_policy_is_the_one_source_of_the_sampling_keys():
+    """context_size, len_traj_pred, learn_angle and image_size are read from the policy's config, so a
+    run that leaves them out samples with the architecture's values (ViNT: 5, 5, True, 85x64)."""
+    raw = load_run_config(REFERENCE / "vint.yaml").raw
+    for key in POLICY_KEYS:
+        raw.pop(key, None)
+    config = RunConfig.from_mapping(raw)
+    expected = (5, 5, True, (85, 64))
+    assert tuple(getattr(config.policy, k) for k in POLICY_KEYS) == expected
+    assert tuple(getattr(config.sampling, k) for k in POLICY_KEYS) == expected
+    # Without a policy object, the mapping's model_type names it.
+    assert tuple(getattr(SamplingConfig.from_training_config(raw), k) for k in POLICY_KEYS) == expected
+
+
+@pytest.mark.parametrize(("make", "message"), [
+    (lambda: TrainConfig(batch_size=0), "TrainConfig: batch_size=0 is invalid; expected an integer >= 1"),
+    (lambda: TrainConfig(alpha=2), r"TrainConfig: alpha=2 is invalid; expected a number in \[0.0, 1.0\]"),
+    (lambda: SamplingConfig(flip_prob=2),
+     r"SamplingConfig: flip_prob=2 is invalid; expected a number in \[0, 1\]"),
+    (lambda: make_policy_config("nomad", context_size=-1),
+     "NomadConfig: context_size=-1 is invalid; expected an integer >= 0"),
+    (lambda: RobotConfig(max_w=0), "RobotConfig: max_w=0 is invalid; expected a positive number"),
+])
+def test_every_config_validates_in_one_style(make, message):
+    with pytest.raises(ValueError, match=message):
+        make()

@@ -2,7 +2,9 @@
 
 Field names are the reference YAML keys (`strnetnew.yaml`, `nomad.yaml`, `vint.yaml`), so those files
 load unchanged: `policy_config_from_yaml` keeps the keys a model uses and leaves the training and
-data keys to the training configuration.
+data keys to the training configuration. The keys that also say how samples are cut (`context_size`,
+`len_traj_pred`, `learn_angle`, `image_size`) are defined here only: the data pipeline reads them
+from the policy's config (`strnet.data.config.POLICY_KEYS`). Values are checked with `strnet.validation`.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from typing import Any, ClassVar
 
 import yaml
 
+from strnet import validation
 
 DEFAULT_ACTION_STATS = {"min": [-2.5, -4.0], "max": [5.0, 4.0]}
 
@@ -43,8 +46,7 @@ class Capabilities:
     SAMPLERS: ClassVar[tuple[str, ...]] = ("ddpm", "bridge", "regression")
 
     def __post_init__(self) -> None:
-        if self.sampler not in self.SAMPLERS:
-            raise ValueError(f"Capabilities: sampler={self.sampler!r} is invalid; expected one of {self.SAMPLERS}")
+        validation.choice("Capabilities", "sampler", self.sampler, self.SAMPLERS)
 
     @property
     def diffusion(self) -> bool:
@@ -59,7 +61,7 @@ DDPM_CAPABILITIES = Capabilities(
 
 
 def _fail(config: object, key: str, value: Any, expected: str) -> None:
-    raise ValueError(f"{type(config).__name__}: {key}={value!r} is invalid; expected {expected}")
+    validation.fail(type(config).__name__, key, value, expected)
 
 
 @dataclass
@@ -93,10 +95,8 @@ class PolicyConfig:
             self.image_size = tuple(int(v) for v in self.image_size)  # type: ignore[assignment]
         except (TypeError, ValueError):
             _fail(self, "image_size", self.image_size, "[width, height], two integers of at least 32 pixels")
-        if not isinstance(self.context_size, int) or self.context_size < 0:
-            _fail(self, "context_size", self.context_size, "an integer >= 0")
-        if not isinstance(self.len_traj_pred, int) or self.len_traj_pred < 1:
-            _fail(self, "len_traj_pred", self.len_traj_pred, "an integer >= 1")
+        validation.integer(type(self).__name__, "context_size", self.context_size, 0)
+        validation.integer(type(self).__name__, "len_traj_pred", self.len_traj_pred, 1)
         if len(self.image_size) != 2 or min(self.image_size) < 32:
             _fail(self, "image_size", self.image_size, "[width, height], each at least 32 pixels")
         if self.trunk_norm not in (None, "group", "batch"):

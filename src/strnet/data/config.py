@@ -4,34 +4,33 @@ Two levels, as in the reference training YAML (nomad.yaml, strnetnew.yaml):
 
 * `SamplingConfig`: what every dataset shares: `context_size`, `len_traj_pred`, `learn_angle`,
   `image_size` (width, height), `normalize`, the goal-distance range `distance: {min_dist_cat,
-  max_dist_cat}` and the action range `action: {min_dist_cat, max_dist_cat}`.
+  max_dist_cat}` and the action range `action: {min_dist_cat, max_dist_cat}`. The first four are the
+  policy's keys (`POLICY_KEYS`, defined by `strnet.config.PolicyConfig`): a training run's samples
+  are cut for its policy, so they are read from the policy's config, never set twice.
 * `DatasetConfig`: one entry of the `datasets:` mapping: `data_folder`, `train`, `test`, `end_slack`,
   `goals_per_obs`, `negative_mining`, `waypoint_spacing`; plus two keys of ours, `weight` (sampling
   weight when datasets are mixed) and `metric_waypoint_spacing` (defaults to the value in
   `data_config.yaml` for the dataset's name).
 
-Every value is checked in `__post_init__`; errors name the key, the value and what is expected.
+Every value is checked in `__post_init__` with `strnet.validation`; errors name the key, the value and
+what is expected.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, ClassVar, Mapping
+
+from strnet import validation
+from strnet.config import PolicyConfig
 
 DATA_CONFIG_RESOURCE = "data_config.yaml"
 
-_SAMPLING_KEYS = {
-    "context_size",
-    "len_traj_pred",
-    "learn_angle",
-    "image_size",
-    "normalize",
-    "context_type",
-    "flip_prob",
-}
+# The policy's keys that say how samples are cut (the policy config is their one source).
+POLICY_KEYS = ("context_size", "len_traj_pred", "learn_angle", "image_size")
+_SAMPLING_KEYS = {*POLICY_KEYS, "normalize", "context_type", "flip_prob"}
 # The sections of a training YAML read as distance ranges: {"min_dist_cat", "max_dist_cat"} each.
 _DISTANCE_SECTIONS = {"distance": "", "action": "action"}
 # Every top-level key of a training YAML that `SamplingConfig.from_training_config` reads.
@@ -47,18 +46,6 @@ _DATASET_KEYS = {
     "metric_waypoint_spacing",
     "weight",
 }
-
-
-def _require_int(owner: str, key: str, value: Any, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ValueError(f"{owner}: {key} must be an integer >= {minimum}, got {value!r}")
-    return value
-
-
-def _require_bool(owner: str, key: str, value: Any) -> bool:
-    if not isinstance(value, bool):
-        raise ValueError(f"{owner}: {key} must be true or false, got {value!r}")
-    return value
 
 
 def load_data_config(path: str | Path | None = None) -> dict[str, Any]:
@@ -113,12 +100,17 @@ class SamplingConfig:
     As in the reference, a dataset with waypoint spacing ws uses the last entry of
     range(min_dist_cat, max_dist_cat + 1, ws) as its largest category (the negatives' label and the cap
     of positive goals), and positive goals are at least max(1, min_dist_cat) categories ahead.
+
+    The `POLICY_KEYS` and their defaults are the policy's (`strnet.config.PolicyConfig`); a dataset
+    built without a policy (tests, benchmarks) may use smaller images than a policy accepts.
     """
 
-    context_size: int = 3
-    len_traj_pred: int = 8
-    learn_angle: bool = False
-    image_size: tuple[int, int] = (96, 96)  # (width, height), as in the reference YAML
+    POLICY_KEYS: ClassVar[tuple[str, ...]] = POLICY_KEYS
+
+    context_size: int = PolicyConfig.context_size
+    len_traj_pred: int = PolicyConfig.len_traj_pred
+    learn_angle: bool = PolicyConfig.learn_angle
+    image_size: tuple[int, int] = PolicyConfig.image_size  # (width, height), as in the reference YAML
     normalize: bool = True  # divide action labels by metric_waypoint_spacing * waypoint_spacing
     normalize_images: bool = True  # ImageNet mean/std on the output images
     min_dist_cat: int = 0
@@ -134,46 +126,45 @@ class SamplingConfig:
 
     def __post_init__(self) -> None:
         owner = "SamplingConfig"
-        _require_int(owner, "context_size", self.context_size, 0)
-        _require_int(owner, "len_traj_pred", self.len_traj_pred, 1)
-        _require_bool(owner, "learn_angle", self.learn_angle)
-        _require_bool(owner, "normalize", self.normalize)
-        _require_bool(owner, "normalize_images", self.normalize_images)
-        _require_bool(owner, "cache_frames", self.cache_frames)
+        validation.integer(owner, "context_size", self.context_size, 0)
+        validation.integer(owner, "len_traj_pred", self.len_traj_pred, 1)
+        for key in ("learn_angle", "normalize", "normalize_images", "cache_frames"):
+            validation.boolean(owner, key, getattr(self, key))
         size = tuple(self.image_size) if isinstance(self.image_size, (list, tuple)) else None
         if size is None or len(size) != 2 or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size):
-            raise ValueError(f"{owner}: image_size must be [width, height] of positive integers, got {self.image_size!r}")
+            validation.fail(owner, "image_size", self.image_size, "[width, height] of positive integers")
         self.image_size = size  # type: ignore[assignment]
-        _require_int(owner, "distance.min_dist_cat", self.min_dist_cat, 0)
-        _require_int(owner, "distance.max_dist_cat", self.max_dist_cat, 0)
-        if self.min_dist_cat > self.max_dist_cat:
-            raise ValueError(
-                f"{owner}: distance.min_dist_cat ({self.min_dist_cat}) must be <= distance.max_dist_cat ({self.max_dist_cat})"
-            )
-        _require_int(owner, "action.min_dist_cat", self.min_action_distance, 0)
-        _require_int(owner, "action.max_dist_cat", self.max_action_distance, 0)
-        if self.min_action_distance > self.max_action_distance:
-            raise ValueError(
-                f"{owner}: action.min_dist_cat ({self.min_action_distance}) must be <= "
-                f"action.max_dist_cat ({self.max_action_distance})"
-            )
+        for section, low, high in (("distance", "min_dist_cat", "max_dist_cat"), ("action", "min_action_distance", "max_action_distance")):
+            validation.integer(owner, f"{section}.min_dist_cat", getattr(self, low), 0)
+            validation.integer(owner, f"{section}.max_dist_cat", getattr(self, high), 0)
+            if getattr(self, low) > getattr(self, high):
+                validation.fail(owner, f"{section}.min_dist_cat", getattr(self, low), f"at most {section}.max_dist_cat={getattr(self, high)}")
         if self.context_type != "temporal":
-            raise ValueError(f"{owner}: context_type must be 'temporal' (the only one the reference trains), got {self.context_type!r}")
-        _require_int(owner, "seed", self.seed, 0)
+            validation.fail(owner, "context_type", self.context_type, "'temporal' (the only one the reference trains)")
+        validation.integer(owner, "seed", self.seed, 0)
         if isinstance(self.flip_prob, bool) or not isinstance(self.flip_prob, (int, float)) or not 0 <= self.flip_prob <= 1:
-            raise ValueError(f"{owner}: flip_prob must be a number in [0, 1], got {self.flip_prob!r}")
-        if self.cache_dir is not None and not isinstance(self.cache_dir, (str, Path)):
-            raise ValueError(f"{owner}: cache_dir must be a path or null, got {self.cache_dir!r}")
+            validation.fail(owner, "flip_prob", self.flip_prob, "a number in [0, 1]")
+        validation.optional_path(owner, "cache_dir", self.cache_dir)
 
     @classmethod
-    def from_training_config(cls, config: Mapping[str, Any], **overrides: Any) -> "SamplingConfig":
-        """Read the sampling keys of a reference training YAML mapping (other keys are ignored)."""
+    def from_training_config(cls, config: Mapping[str, Any], policy: PolicyConfig | None = None, **overrides: Any) -> "SamplingConfig":
+        """Read the sampling keys of a reference training YAML mapping (other keys are ignored).
+
+        The `POLICY_KEYS` come from `policy`, else from the policy the mapping's `model_type` names
+        (its keys there, else that architecture's defaults), else from the mapping itself.
+        """
+        if policy is None and config.get("arch", config.get("model_type")) is not None:
+            from strnet.config import policy_config_from_dict
+
+            policy = policy_config_from_dict(dict(config), source="training config")
         kwargs: dict[str, Any] = {key: config[key] for key in _SAMPLING_KEYS if key in config}
+        if policy is not None:
+            kwargs.update({key: getattr(policy, key) for key in POLICY_KEYS})
         for section, prefix in _DISTANCE_SECTIONS.items():
             if section in config:
                 value = config[section]
                 if not isinstance(value, Mapping):
-                    raise ValueError(f"training config: {section} must be a mapping with min_dist_cat and max_dist_cat, got {value!r}")
+                    validation.fail("training config", section, value, "a mapping with min_dist_cat and max_dist_cat")
                 unknown = set(value) - {"min_dist_cat", "max_dist_cat"}
                 if unknown:
                     raise ValueError(f"training config: unknown key(s) {sorted(unknown)} in {section}; expected min_dist_cat, max_dist_cat")
@@ -213,27 +204,24 @@ class DatasetConfig:
     def __post_init__(self) -> None:
         owner = f"dataset {self.name!r}"
         if not isinstance(self.name, str) or not self.name:
-            raise ValueError(f"dataset name must be a non-empty string, got {self.name!r}")
+            validation.fail("DatasetConfig", "name", self.name, "a non-empty string")
         if not isinstance(self.data_folder, (str, Path)) or not str(self.data_folder):
-            raise ValueError(f"{owner}: data_folder must be a path, got {self.data_folder!r}")
+            validation.fail(owner, "data_folder", self.data_folder, "a path")
         for key in ("train", "test"):
-            value = getattr(self, key)
-            if value is not None and not isinstance(value, (str, Path)):
-                raise ValueError(f"{owner}: {key} must be a split folder path or null, got {value!r}")
-        _require_int(owner, "end_slack", self.end_slack, 0)
-        _require_int(owner, "goals_per_obs", self.goals_per_obs, 1)
-        _require_bool(owner, "negative_mining", self.negative_mining)
-        _require_int(owner, "waypoint_spacing", self.waypoint_spacing, 1)
+            validation.optional_path(owner, key, getattr(self, key), "a split folder path")
+        validation.integer(owner, "end_slack", self.end_slack, 0)
+        validation.integer(owner, "goals_per_obs", self.goals_per_obs, 1)
+        validation.boolean(owner, "negative_mining", self.negative_mining)
+        validation.integer(owner, "waypoint_spacing", self.waypoint_spacing, 1)
         if self.metric_waypoint_spacing is None:
             self.metric_waypoint_spacing = metric_waypoint_spacing(self.name)
         spacing = self.metric_waypoint_spacing
-        if isinstance(spacing, bool) or not isinstance(spacing, (int, float)) or not math.isfinite(spacing) or spacing <= 0:
-            raise ValueError(f"{owner}: metric_waypoint_spacing must be a positive number of metres, got {spacing!r}")
-        self.metric_waypoint_spacing = float(spacing)
-        weight = self.weight
-        if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not math.isfinite(weight) or weight <= 0:
-            raise ValueError(f"{owner}: weight must be a positive number, got {weight!r}")
-        self.weight = float(weight)
+        if isinstance(spacing, (str, bool)) or not isinstance(spacing, (int, float)):
+            validation.fail(owner, "metric_waypoint_spacing", spacing, "a positive number of metres")
+        self.metric_waypoint_spacing = validation.number(owner, "metric_waypoint_spacing", spacing, positive=True)
+        if isinstance(self.weight, (str, bool)) or not isinstance(self.weight, (int, float)):
+            validation.fail(owner, "weight", self.weight, "a positive number")
+        self.weight = validation.number(owner, "weight", self.weight, positive=True)
         if self.extra:
             raise ValueError(f"{owner}: unknown key(s) {sorted(self.extra)}; known keys: {', '.join(sorted(_DATASET_KEYS))}")
 
@@ -250,7 +238,7 @@ class DatasetConfig:
     def from_mapping(cls, name: str, entry: Mapping[str, Any]) -> "DatasetConfig":
         """Build from one `datasets:` entry of a reference training YAML."""
         if not isinstance(entry, Mapping):
-            raise ValueError(f"dataset {name!r}: expected a mapping of keys, got {entry!r}")
+            validation.fail(f"dataset {name!r}", "entry", entry, "a mapping of keys")
         known = {f.name for f in fields(cls)} - {"name", "extra"}
         kwargs = {key: value for key, value in entry.items() if key in known}
         extra = {key: value for key, value in entry.items() if key not in known}
@@ -263,5 +251,5 @@ def datasets_from_training_config(config: Mapping[str, Any]) -> list[DatasetConf
     """All entries of the `datasets:` mapping of a reference training YAML, in file order."""
     datasets = config.get("datasets")
     if not isinstance(datasets, Mapping) or not datasets:
-        raise ValueError("training config: 'datasets' must be a non-empty mapping of dataset name -> keys")
+        validation.fail("training config", "datasets", datasets, "a non-empty mapping of dataset name -> keys")
     return [DatasetConfig.from_mapping(str(name), entry) for name, entry in datasets.items()]

@@ -5,7 +5,8 @@ A run is described by one flat mapping in the layout of the reference training Y
 every key to the part that owns it:
 
 * the policy keys (`model_type`, `encoding_size`, `down_dims`, ...) -> `strnet.config.PolicyConfig`;
-* the sampling keys (`context_size`, `image_size`, `distance`, `action`, ...) -> `strnet.data.SamplingConfig`;
+* the sampling keys (`distance`, `action`, `normalize`, ...) -> `strnet.data.SamplingConfig`, which takes
+  `context_size`, `len_traj_pred`, `learn_angle` and `image_size` from the policy config (one source);
 * `datasets:` -> one `strnet.data.DatasetConfig` per entry;
 * the optimisation and logging keys -> `TrainConfig` below.
 
@@ -21,16 +22,16 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import yaml
 
+from strnet import validation
 from strnet.config import CONFIGS, MODEL_TYPES, PolicyConfig, policy_config_from_dict, read_yaml
 # Keys of the data pipeline (strnet.data.SamplingConfig / DatasetConfig), defined and validated there.
-from strnet.data.config import SAMPLING_KEYS, SamplingConfig
+from strnet.data.config import SAMPLING_KEYS, DatasetConfig, SamplingConfig
 
 # Reference keys we accept but do not use, with the reason (printed once at the start of a run).
 IGNORED_REFERENCE_KEYS = {
@@ -59,34 +60,23 @@ SCHEDULERS = ("cosine", "constant", "step")
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
 
 
+_OWNER = "TrainConfig"
+
+
 def _fail(key: str, value: Any, expected: str) -> None:
-    raise ValueError(f"TrainConfig: {key}={value!r} is invalid; expected {expected}")
+    validation.fail(_OWNER, key, value, expected)
 
 
 def _number(key: str, value: Any, minimum: float | None = None, maximum: float | None = None) -> float:
-    """A float from a YAML value; PyYAML reads `1e-4` (no dot) as a string, so numeric strings are accepted."""
-    if isinstance(value, str):
-        try:
-            value = float(value)
-        except ValueError:
-            _fail(key, value, "a number")
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        _fail(key, value, "a finite number")
-    if (minimum is not None and value < minimum) or (maximum is not None and value > maximum):
-        _fail(key, value, f"a number in [{minimum}, {maximum}]")
-    return float(value)
+    return validation.number(_OWNER, key, value, minimum, maximum)
 
 
 def _integer(key: str, value: Any, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        _fail(key, value, f"an integer >= {minimum}")
-    return value
+    return validation.integer(_OWNER, key, value, minimum)
 
 
 def _boolean(key: str, value: Any) -> bool:
-    if not isinstance(value, bool):
-        _fail(key, value, "true or false")
-    return value
+    return validation.boolean(_OWNER, key, value)
 
 
 @dataclass
@@ -226,7 +216,7 @@ class RunConfig:
     train: TrainConfig
     policy: PolicyConfig
     sampling: SamplingConfig
-    datasets: list = field(default_factory=list)  # list[strnet.data.DatasetConfig]
+    datasets: list[DatasetConfig] = field(default_factory=list)
 
     @property
     def arch(self) -> str:
@@ -258,12 +248,8 @@ class RunConfig:
         # A model trained on its own (NaviBridger's cVAE prior) may set training keys from its config, as the
         # reference merges `train_params` over the top-level keys for model_type: cvae.
         train = TrainConfig(**{**{k: v for k, v in raw.items() if k in train_keys}, **policy.train_overrides()})
-        sampling = SamplingConfig.from_training_config(raw)
-        for key in ("context_size", "len_traj_pred", "learn_angle"):
-            if getattr(sampling, key) != getattr(policy, key):
-                raise ValueError(f"{source}: {key} differs between the data ({getattr(sampling, key)}) and the model ({getattr(policy, key)})")
-        if tuple(sampling.image_size) != tuple(policy.image_size):
-            raise ValueError(f"{source}: image_size differs between the data ({sampling.image_size}) and the model ({policy.image_size})")
+        # The samples are cut for the policy: context_size, len_traj_pred, learn_angle and image_size are its.
+        sampling = SamplingConfig.from_training_config(raw, policy=policy)
         datasets = datasets_from_training_config(raw)
         config = cls(raw=raw, train=train, policy=policy, sampling=sampling, datasets=datasets)
         if not policy.capabilities.goal_masking and config.goal_mask_prob > 0:
