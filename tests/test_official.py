@@ -151,3 +151,25 @@ def test_vint_pickled_module_needs_trust(tmp_path):
     for key, value in policy.state_dict().items():
         assert torch.equal(value, state[key]), key
     assert policy.config.len_traj_pred == 5 and policy.config.learn_angle
+
+
+def test_every_navigation_policy_registers_its_official_layout():
+    """Detection and inference come from each architecture's registration, not a table in official.py:
+    a freshly built policy's official state dict is detected as its architecture and its inferred
+    config matches the one it was built with."""
+    from helpers.deploy import TINY, tiny_policy
+
+    from strnet.models.official import OFFICIAL_LAYOUTS, detect_arch, infer_config
+    from strnet.models.policy import list_policies
+
+    assert [name for name, _ in OFFICIAL_LAYOUTS.items()] == ["strnet", "nomad", "vint", "navibridger"]
+    for arch in list_policies():
+        if arch not in TINY:
+            continue
+        policy = tiny_policy(arch)
+        state = official_state_dict(policy)
+        assert detect_arch(state) == arch
+        for key, value in infer_config(state, arch).items():
+            built = getattr(policy.config, key)
+            # K_list: the weights hold the first gnn_layers values (the config may list more, as the reference's).
+            assert (built[: len(value)] if key == "K_list" else built) == value, (arch, key)

@@ -95,7 +95,7 @@ def _load_training_output(path: Path, ema: bool | None):
 
 def _load_reference(path: Path, config: str | os.PathLike | None, arch: str | None, trust_pickle: bool, overrides: dict[str, Any]):
     from strnet.config import CONFIGS, MODEL_TYPES, read_yaml
-    from strnet.models.official import EXTENSION_KEYS, CheckpointError, detect_arch, infer_config, load_official, read_state_dict
+    from strnet.models.official import EXTENSION_KEYS, CheckpointError, detect_arch, infer_config, known_layouts, load_official, read_state_dict
 
     if path.is_dir():
         candidates = sorted(p for p in path.iterdir() if p.suffix in REFERENCE_SUFFIXES)
@@ -107,7 +107,7 @@ def _load_reference(path: Path, config: str | os.PathLike | None, arch: str | No
     state, where = read_state_dict(path, trust_pickle=trust_pickle)
     detected = detect_arch(state)
     if detected is None:
-        raise ValueError(f"{where}: not a STRNet, NoMaD, ViNT or NaviBridger checkpoint")
+        raise ValueError(f"{where}: not a {known_layouts()} checkpoint")
     if arch is not None and arch != detected:
         raise CheckpointError(f"{where}: asked for arch={arch!r}, but the file is a {detected} checkpoint")
     declared = values.get("arch", values.get("model_type"))

@@ -32,7 +32,8 @@ from torch import nn
 
 from strnet.config import CVAEPriorConfig, NaviBridgerConfig
 from strnet.models import diffusion
-from strnet.models.policy import POLICIES, NavPolicy, build_nomad_encoder
+from strnet.models.official import OFFICIAL_LAYOUTS, CheckpointError, OfficialLayout, State
+from strnet.models.policy import NOMAD_TEMPLATE, POLICIES, VISION_TRUNKS, NavPolicy, build_nomad_encoder, infer_nomad_encoder, infer_unet
 from strnet.registry import Registry
 
 # The reference's training sigma sampler draws integer indices 0 .. num_timesteps - 1 and uses them as
@@ -703,4 +704,24 @@ class NaviBridgerPolicy(NavPolicy):
 @POLICIES.register("navibridger")
 def _build_navibridger(config: NaviBridgerConfig) -> NaviBridgerPolicy:
     return NaviBridgerPolicy(config, build_nomad_encoder(config))
+
+
+def _resolve_states_head(state: State, config: dict[str, Any], where: str) -> None:
+    """The states head ends in class_num + 2 len_traj_pred outputs (5 + 16 at the default); the split needs one of the two."""
+    outputs = int(state["states_pred_net.network.4.weight"].shape[0])
+    length = int(config.get("len_traj_pred", 8))
+    classes = int(config.get("class_num", outputs - 2 * length))
+    if classes + 2 * length != outputs or classes < 1:
+        raise CheckpointError(
+            f"{where}: states_pred_net has {outputs} outputs, which is not class_num={classes} + 2 * len_traj_pred={length}"
+        )
+    config["class_num"] = classes
+
+
+# A NaviBridger file is a NoMaD file (encoder and UNet) with the states head.
+OFFICIAL_LAYOUTS.register("navibridger")(OfficialLayout(
+    title="NaviBridger", markers=("vision_encoder.compress_obs_enc.weight", "states_pred_net.network.0.weight"),
+    infer=lambda state: {**infer_unet(state), **infer_nomad_encoder(state)}, trunk_prefixes=VISION_TRUNKS,
+    template_prefixes=NOMAD_TEMPLATE, resolve=_resolve_states_head,
+))
 

@@ -12,6 +12,11 @@ as parameters) and written back by `save_official`. Config values readable off t
 inferred; an explicit value that contradicts the file is an error. A `K_list` longer than the file's
 number of graph layers agrees when it starts with the file's K values (the reference YAMLs list more
 K values than layers), so the keys of a reference YAML can be passed unchanged.
+
+What a reference file of an architecture looks like (its marker keys, the config values its weights
+settle, its trunk and unused-template prefixes) is an `OfficialLayout` that the architecture registers
+in `OFFICIAL_LAYOUTS` beside its builder (`models/policy.py`, `models/navibridger.py`); this module
+holds no table of architectures.
 """
 
 from __future__ import annotations
@@ -20,33 +25,49 @@ import io
 import pickle
 import re
 from collections import OrderedDict
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import torch
 from torch import nn
 
-from strnet.models.policy import build_policy
 from strnet.outputs import atomic_write_bytes
+from strnet.registry import Registry
 
 UNUSED_KEY = re.compile(r"(^|\.)(_fc\.(weight|bias)|sa_layer\..+)$")
 # Our additions to the reference modules (not in the official layout).
 EXTENSION_KEYS = ("vision_encoder.goal_null_token",)
-# Checked in order: a NaviBridger file also carries NoMaD's marker.
-ARCH_MARKERS = {
-    "navibridger": "states_pred_net.network.0.weight",
-    "strnet": "vision_encoder.final_proj.1.weight",
-    "nomad": "vision_encoder.compress_obs_enc.weight",
-    "vint": "decoder.output_layers.0.weight",
-}
-TRUNK_PREFIXES = {
-    "strnet": ("vision_encoder.obs_encoder.", "vision_encoder.goal_encoder."),
-    "nomad": ("vision_encoder.obs_encoder.", "vision_encoder.goal_encoder."),
-    "navibridger": ("vision_encoder.obs_encoder.", "vision_encoder.goal_encoder."),
-    "vint": ("obs_encoder.", "goal_encoder."),
-}
-TEMPLATE_PREFIXES = {"nomad": ("vision_encoder.sa_layer.", "vision_encoder.sa_encoder."),
-                     "navibridger": ("vision_encoder.sa_layer.", "vision_encoder.sa_encoder."), "vint": ("decoder.sa_layer.", "decoder.sa_decoder.")}
+
+State = Mapping[str, torch.Tensor]
+
+
+@dataclass(frozen=True)
+class OfficialLayout:
+    """How the reference checkpoints of one architecture look.
+
+    title: the architecture's name in messages ("STRNet").
+    markers: keys every file of the architecture carries. A file is of the registered layout whose
+        markers it all carries, the one with the most markers when several match (a NaviBridger file
+        also carries NoMaD's marker).
+    infer: state -> the config values its weights settle (context size, encoding size, layers, ...).
+    trunk_prefixes: the (observation, goal) EfficientNet trunks' key prefixes; each gets the reference's
+        unused `_fc` keys back on saving.
+    template_prefixes: (unused template layer, transformer) prefixes: the reference carries an unused
+        copy of the transformer's first layer under the first prefix (`sa_layer`), written back on saving.
+    resolve: (state, config, where) -> None, settles in `config` the keys that the weights determine only
+        together with the given values (ViNT's action head: len_traj_pred x 2 or 4).
+    """
+
+    title: str
+    markers: tuple[str, ...]
+    infer: Callable[[State], dict[str, Any]]
+    trunk_prefixes: tuple[str, str]
+    template_prefixes: tuple[str, str] | None = None
+    resolve: Callable[[State, dict[str, Any], str], None] | None = None
+
+
+OFFICIAL_LAYOUTS: Registry[OfficialLayout] = Registry("official layout")
 
 
 class CheckpointError(ValueError):
@@ -152,83 +173,27 @@ def _unwrap(obj: Any, where: str) -> dict[str, torch.Tensor]:
 
 
 def detect_arch(state: Mapping[str, torch.Tensor]) -> str | None:
-    for arch, marker in ARCH_MARKERS.items():
-        if marker in state:
-            return arch
-    return None
+    """The architecture whose registered layout the file matches (most markers wins), or None."""
+    matches = [(len(layout.markers), arch) for arch, layout in OFFICIAL_LAYOUTS.items() if all(m in state for m in layout.markers)]
+    # max keeps the first registered among equally specific layouts
+    return max(matches, key=lambda match: match[0])[1] if matches else None
 
 
-def _count(state: Mapping[str, torch.Tensor], pattern: str) -> int:
+def known_layouts() -> str:
+    """The registered architectures for messages: "STRNet, NoMaD, ViNT or NaviBridger"."""
+    titles = [layout.title for _, layout in OFFICIAL_LAYOUTS.items()]
+    return titles[0] if len(titles) == 1 else f"{', '.join(titles[:-1])} or {titles[-1]}"
+
+
+def count_indices(state: Mapping[str, torch.Tensor], pattern: str) -> int:
+    """How many distinct values the regex group of `pattern` takes over the keys (layers, levels)."""
     regex = re.compile(pattern)
     return len({m.group(1) for k in state if (m := regex.match(k))})
 
 
 def infer_config(state: Mapping[str, torch.Tensor], arch: str) -> dict[str, Any]:
     """Config values that the weights determine (context size, encoding size, layers, K, ...)."""
-    config: dict[str, Any] = {}
-    if arch in ("strnet", "nomad", "navibridger"):
-        levels = _count(state, r"noise_pred_net\.down_modules\.(\d+)\.0\.blocks\.0\.block\.0\.weight")
-        config["down_dims"] = [int(state[f"noise_pred_net.down_modules.{i}.0.blocks.0.block.0.weight"].shape[0]) for i in range(levels)]
-    if arch == "strnet":
-        proj = state["vision_encoder.final_proj.1.weight"]
-        config["encoding_size"] = d = int(proj.shape[0])
-        config["context_size"] = int(proj.shape[1]) // d - 2
-        layers = _count(state, r"vision_encoder\.st_gnn\.(\d+)\.")
-        has_spatial = any(".spatial_grapher." in k for k in state)
-        has_temporal = any(".mr_conv." in k for k in state)
-        if layers:
-            config["gnn_layers"] = layers
-            config["spatial_aggregation"] = has_spatial
-            config["temporal_fusion"] = has_temporal
-            if has_temporal:
-                config["K_list"] = [int(state[f"vision_encoder.st_gnn.{i}.mr_conv.scale_weights"].shape[0]) for i in range(layers)]
-        else:
-            config["spatial_aggregation"] = config["temporal_fusion"] = False
-    if arch == "navibridger":
-        # The states head ends in class_num + 2 len_traj_pred outputs; the split needs one of the two.
-        outputs = int(state["states_pred_net.network.4.weight"].shape[0])
-        config["_states_outputs"] = outputs
-    if arch in ("nomad", "navibridger"):
-        config["encoding_size"] = d = int(state["vision_encoder.compress_obs_enc.weight"].shape[0])
-        config["context_size"] = int(state["vision_encoder.positional_encoding.pos_enc"].shape[1]) - 2
-        config["mha_num_attention_layers"] = _count(state, r"vision_encoder\.sa_encoder\.layers\.(\d+)\.")
-        config["mha_ff_dim_factor"] = int(state["vision_encoder.sa_encoder.layers.0.linear1.weight"].shape[0]) // d
-    elif arch == "vint":
-        config["obs_encoding_size"] = d = int(state["compress_obs_enc.weight"].shape[0])
-        config["context_size"] = int(state["decoder.positional_encoding.pos_enc"].shape[1]) - 2
-        config["mha_num_attention_layers"] = _count(state, r"decoder\.sa_decoder\.layers\.(\d+)\.")
-        config["mha_ff_dim_factor"] = int(state["decoder.sa_decoder.layers.0.linear1.weight"].shape[0]) // d
-        config["late_fusion"] = int(state["goal_encoder._conv_stem.weight"].shape[1]) == 3
-    return config
-
-
-def _resolve_vint_actions(state: Mapping[str, torch.Tensor], config: dict[str, Any]) -> None:
-    """The action head has len_traj_pred * (4 if learn_angle else 2) outputs; pick the split."""
-    outputs = int(state["action_predictor.0.weight"].shape[0])
-    if "learn_angle" in config:
-        params = 4 if config["learn_angle"] else 2
-    elif "len_traj_pred" in config:
-        params = outputs // int(config["len_traj_pred"])
-    else:
-        params = 4 if outputs % 4 == 0 else 2
-    if params not in (2, 4) or outputs % params:
-        raise CheckpointError(f"action_predictor has {outputs} outputs, which do not split into waypoints of 2 or 4 values")
-    implied = {"learn_angle": params == 4, "len_traj_pred": outputs // params}
-    for key, value in implied.items():
-        if key in config and config[key] != value:
-            raise CheckpointError(f"the file's action_predictor ({outputs} outputs) implies {key}={value}, but {key}={config[key]!r} was given")
-        config[key] = value
-
-
-def _resolve_states_head(outputs: int, config: dict[str, Any], where: str) -> None:
-    """NaviBridger's states head has class_num + 2 len_traj_pred outputs (5 + 16 at the default)."""
-    length = int(config.get("len_traj_pred", 8))
-    classes = int(config.get("class_num", outputs - 2 * length))
-    if classes + 2 * length != outputs or classes < 1:
-        raise CheckpointError(
-            f"{where}: states_pred_net has {outputs} outputs, which is not class_num={classes} + 2 * len_traj_pred={length}"
-        )
-    config["class_num"] = classes
+    return OFFICIAL_LAYOUTS.get(arch).infer(state)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -249,29 +214,33 @@ def load_official(
     weights are a second file, `prior_checkpoint` (the reference's `{"net", "ema"}` file, a state dict or
     a .safetensors file), loaded strictly.
     """
+    import dataclasses
+
+    from strnet.config import CONFIGS
+    from strnet.models.policy import build_policy
+
     state, where = read_state_dict(source, trust_pickle=trust_pickle)
     detected = detect_arch(state)
     if detected is None:
         sample = ", ".join(list(state)[:5])
-        raise CheckpointError(f"{where}: not a STRNet, NoMaD, ViNT or NaviBridger checkpoint (first keys: {sample})")
+        raise CheckpointError(f"{where}: not a {known_layouts()} checkpoint (first keys: {sample})")
     if arch is not None and arch != detected:
         raise CheckpointError(f"{where}: asked for arch={arch!r}, but the file is a {detected} checkpoint")
-    if detected != "navibridger" and (prior is not None or prior_checkpoint is not None):
+    # prior / prior_checkpoint are the keys of a policy that samples from a prior (NaviBridger).
+    if "prior_policy" not in {f.name for f in dataclasses.fields(CONFIGS[detected])} and (prior is not None or prior_checkpoint is not None):
         raise CheckpointError(f"{where}: prior and prior_checkpoint belong to NaviBridger, but the file is a {detected} checkpoint")
     if prior is not None:
         config["prior_policy"] = prior
     if isinstance(prior_checkpoint, (str, Path)):
         config["prior_checkpoint"] = str(prior_checkpoint)
-    inferred = infer_config(state, detected)
-    states_outputs = inferred.pop("_states_outputs", None)
+    layout = OFFICIAL_LAYOUTS.get(detected)
+    inferred = layout.infer(state)
     for key, value in config.items():
         if key in inferred and not _agrees(key, inferred[key], value):
             raise CheckpointError(f"{where}: {key}={value!r} was given, but the file has {key}={inferred[key]!r}")
     merged = {**inferred, **config}
-    if detected == "vint":
-        _resolve_vint_actions(state, merged)
-    if states_outputs is not None:
-        _resolve_states_head(states_outputs, merged, where)
+    if layout.resolve is not None:
+        layout.resolve(state, merged, where)
     policy = build_policy(detected, **merged)
     if isinstance(prior_checkpoint, Mapping):
         from strnet.models.navibridger import load_cvae_weights
@@ -331,10 +300,10 @@ def official_state_dict(policy: nn.Module) -> "OrderedDict[str, torch.Tensor]":
     """The policy's weights in the reference layout, unused reference keys included, in reference order."""
     own = OrderedDict((k, v.detach().cpu()) for k, v in policy.state_dict().items() if k not in EXTENSION_KEYS)
     unused = dict(getattr(policy, "official_unused", {}) or {})
-    arch = policy.arch
+    layout = OFFICIAL_LAYOUTS.get(policy.arch)
     out: "OrderedDict[str, torch.Tensor]" = OrderedDict()
-    trunks = list(TRUNK_PREFIXES[arch])
-    template = TEMPLATE_PREFIXES.get(arch)
+    trunks = list(layout.trunk_prefixes)
+    template = layout.template_prefixes
     keys = list(own)
     for i, key in enumerate(keys):
         if template and key.startswith(template[1]) and not any(k.startswith(template[0]) for k in out):
@@ -360,3 +329,7 @@ def save_official(policy: nn.Module, path: str | Path) -> Path:
     torch.save(official_state_dict(policy), buffer)
     atomic_write_bytes(path, buffer.getvalue())
     return path
+
+
+# The architectures register their layouts beside their builders.
+from strnet.models import policy as _policy  # noqa: E402,F401

@@ -3,7 +3,8 @@
 `NavPolicy` joins a vision encoder, the 1-D UNet noise predictor and the distance head; its
 attribute names (`vision_encoder`, `noise_pred_net`, `dist_pred_net`) give the official key layout.
 `VintPolicy` is ViNT with the same query methods. `build_policy(name, **config)` looks the name up
-in the `POLICIES` registry.
+in the `POLICIES` registry. Each architecture registers, beside its builder, the `OfficialLayout` of
+its reference checkpoints (`strnet.models.official`): marker keys, the config its weights settle, prefixes.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from strnet.config import (
 from strnet.models import diffusion
 from strnet.models.heads import DistanceHead
 from strnet.models.nomad import NoMaDEncoder
+from strnet.models.official import OFFICIAL_LAYOUTS, CheckpointError, OfficialLayout, State, count_indices
 from strnet.models.strnet import STRNetEncoder
 from strnet.models.unet1d import ConditionalUnet1D
 from strnet.models.vint import OUTPUT_LAYERS, ViNT
@@ -196,6 +198,39 @@ class VintPolicy(DeclaredPolicy, SamplingMixin, ViNT):
 
 
 
+# ---------------------------------------------------------------------------------------------
+# The architectures: builder and official layout
+
+
+VISION_TRUNKS = ("vision_encoder.obs_encoder.", "vision_encoder.goal_encoder.")
+NOMAD_TEMPLATE = ("vision_encoder.sa_layer.", "vision_encoder.sa_encoder.")
+
+
+def infer_unet(state: State) -> dict[str, Any]:
+    """The noise predictor's `down_dims` from a NavPolicy file."""
+    levels = count_indices(state, r"noise_pred_net\.down_modules\.(\d+)\.0\.blocks\.0\.block\.0\.weight")
+    return {"down_dims": [int(state[f"noise_pred_net.down_modules.{i}.0.blocks.0.block.0.weight"].shape[0]) for i in range(levels)]}
+
+
+def _infer_strnet(state: State) -> dict[str, Any]:
+    config = infer_unet(state)
+    proj = state["vision_encoder.final_proj.1.weight"]
+    config["encoding_size"] = d = int(proj.shape[0])
+    config["context_size"] = int(proj.shape[1]) // d - 2
+    layers = count_indices(state, r"vision_encoder\.st_gnn\.(\d+)\.")
+    has_spatial = any(".spatial_grapher." in k for k in state)
+    has_temporal = any(".mr_conv." in k for k in state)
+    if layers:
+        config["gnn_layers"] = layers
+        config["spatial_aggregation"] = has_spatial
+        config["temporal_fusion"] = has_temporal
+        if has_temporal:
+            config["K_list"] = [int(state[f"vision_encoder.st_gnn.{i}.mr_conv.scale_weights"].shape[0]) for i in range(layers)]
+    else:
+        config["spatial_aggregation"] = config["temporal_fusion"] = False
+    return config
+
+
 @POLICIES.register("strnet")
 def _build_strnet(config: StrnetConfig) -> NavPolicy:
     encoder = STRNetEncoder(
@@ -224,14 +259,69 @@ def build_nomad_encoder(config: NomadConfig) -> NoMaDEncoder:
     )
 
 
+OFFICIAL_LAYOUTS.register("strnet")(OfficialLayout(
+    title="STRNet", markers=("vision_encoder.final_proj.1.weight",), infer=_infer_strnet, trunk_prefixes=VISION_TRUNKS,
+))
+
+
+def infer_nomad_encoder(state: State) -> dict[str, Any]:
+    """NoMaD's encoder keys from a file with its encoder (NoMaD's own, and NaviBridger's)."""
+    config: dict[str, Any] = {}
+    config["encoding_size"] = d = int(state["vision_encoder.compress_obs_enc.weight"].shape[0])
+    config["context_size"] = int(state["vision_encoder.positional_encoding.pos_enc"].shape[1]) - 2
+    config["mha_num_attention_layers"] = count_indices(state, r"vision_encoder\.sa_encoder\.layers\.(\d+)\.")
+    config["mha_ff_dim_factor"] = int(state["vision_encoder.sa_encoder.layers.0.linear1.weight"].shape[0]) // d
+    return config
+
+
 @POLICIES.register("nomad")
 def _build_nomad(config: NomadConfig) -> NavPolicy:
     return NavPolicy(config, build_nomad_encoder(config))
 
 
+OFFICIAL_LAYOUTS.register("nomad")(OfficialLayout(
+    title="NoMaD", markers=("vision_encoder.compress_obs_enc.weight",), infer=lambda state: {**infer_unet(state), **infer_nomad_encoder(state)},
+    trunk_prefixes=VISION_TRUNKS, template_prefixes=NOMAD_TEMPLATE,
+))
+
+
+def _infer_vint(state: State) -> dict[str, Any]:
+    config: dict[str, Any] = {}
+    config["obs_encoding_size"] = d = int(state["compress_obs_enc.weight"].shape[0])
+    config["context_size"] = int(state["decoder.positional_encoding.pos_enc"].shape[1]) - 2
+    config["mha_num_attention_layers"] = count_indices(state, r"decoder\.sa_decoder\.layers\.(\d+)\.")
+    config["mha_ff_dim_factor"] = int(state["decoder.sa_decoder.layers.0.linear1.weight"].shape[0]) // d
+    config["late_fusion"] = int(state["goal_encoder._conv_stem.weight"].shape[1]) == 3
+    return config
+
+
+def _resolve_vint_actions(state: State, config: dict[str, Any], where: str) -> None:
+    """The action head has len_traj_pred * (4 if learn_angle else 2) outputs; pick the split."""
+    outputs = int(state["action_predictor.0.weight"].shape[0])
+    if "learn_angle" in config:
+        params = 4 if config["learn_angle"] else 2
+    elif "len_traj_pred" in config:
+        params = outputs // int(config["len_traj_pred"])
+    else:
+        params = 4 if outputs % 4 == 0 else 2
+    if params not in (2, 4) or outputs % params:
+        raise CheckpointError(f"action_predictor has {outputs} outputs, which do not split into waypoints of 2 or 4 values")
+    implied = {"learn_angle": params == 4, "len_traj_pred": outputs // params}
+    for key, value in implied.items():
+        if key in config and config[key] != value:
+            raise CheckpointError(f"the file's action_predictor ({outputs} outputs) implies {key}={value}, but {key}={config[key]!r} was given")
+        config[key] = value
+
+
 @POLICIES.register("vint")
 def _build_vint(config: VintConfig) -> VintPolicy:
     return VintPolicy(config)
+
+
+OFFICIAL_LAYOUTS.register("vint")(OfficialLayout(
+    title="ViNT", markers=("decoder.output_layers.0.weight",), infer=_infer_vint, trunk_prefixes=("obs_encoder.", "goal_encoder."),
+    template_prefixes=("decoder.sa_layer.", "decoder.sa_decoder."), resolve=_resolve_vint_actions,
+))
 
 
 # NaviBridger lives in its own module and registers itself there (it imports NavPolicy from here).
