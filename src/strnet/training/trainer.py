@@ -3,8 +3,9 @@
 Read `train` top to bottom: process group and seeds, data, policy, EMA, optimiser and schedule (held
 with the draw generator by one `TrainState`, which saves and restores itself: `strnet.training.state`),
 resume, then the loop (`training_step`: draw -> forward -> backward -> step -> EMA; then log / visualise /
-checkpoint / validate). What differs between architectures lives in `strnet.training.objectives`, chosen
-by the objective the policy declares; the validation metrics are `strnet.training.offline_metrics`.
+checkpoint / validate, the two with the EMA weights in `EvalCopy`). What differs between architectures
+lives in `strnet.training.objectives`, chosen by the objective the policy declares; the validation
+metrics are `strnet.training.offline_metrics`.
 
 Reproducibility (what makes `--resume` exact, bit for bit on CPU, between processes started the same
 way; CPU float results also depend on the thread setup, e.g. denormal flushing is per thread):
@@ -21,12 +22,14 @@ flushed to zero.
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
 import time
 from collections import defaultdict
 from contextlib import nullcontext
 from pathlib import Path
+from typing import Callable
 
 import torch
 from torch import nn
@@ -126,6 +129,72 @@ def initial_distance_bias(config: RunConfig) -> float | None:
     high = min(largest_distance_category(config.sampling.min_dist_cat, config.sampling.max_dist_cat, d.waypoint_spacing)
                for d in config.datasets) if config.datasets else config.sampling.max_dist_cat
     return (low + high) / 2
+
+
+def say_on_main(ctx: distributed.DistContext, message: str) -> None:
+    """A note for the user from rank 0, printed above the progress bar."""
+    if ctx.is_main:
+        from tqdm import tqdm
+
+        tqdm.write(message, file=sys.stderr)
+
+
+def _weighted_order(train_set, count: int, generator: torch.Generator) -> torch.Tensor:
+    """The sample order of mixed datasets with different weights (their sampler's draw)."""
+    return torch.tensor(list(train_set.sampler(count, generator)), dtype=torch.int64)
+
+
+# The validation metrics printed with the step (all are logged).
+_PRINTED_METRICS = ("noise_loss_goal", "bridge_loss_goal", "dist_mse", "gc_action_mse", "action_loss", "cvae_rec_loss")
+
+
+class EvalCopy:
+    """Validation and sample plots of a run. Both use a separate copy of the policy holding the EMA weights
+    (or the trained ones without an EMA) and their own generators, so they change nothing a training step sees."""
+
+    def __init__(self, config: RunConfig, ctx: distributed.DistContext, state: TrainState, eval_policy: nn.Module | None,
+                 val_sets: dict, batch_size: int, dtype: torch.dtype | None, logger: RunLogger, run_dir: Path,
+                 say: Callable[[str], None]) -> None:
+        self.config, self.ctx, self.state, self.eval_policy = config, ctx, state, eval_policy
+        self.val_sets, self.batch_size, self.dtype, self.logger, self.run_dir, self.say = val_sets, batch_size, dtype, logger, run_dir, say
+
+    def weights(self) -> nn.Module:
+        """The eval copy with the current EMA (or trained) weights, in eval mode."""
+        ema, policy = self.state.ema, self.state.policy
+        self.eval_policy.load_state_dict(ema.state_dict() if ema is not None else policy.state_dict())
+        return self.eval_policy.eval()
+
+    def validate(self, step: int) -> None:
+        """The offline metrics of every validation subset at `step` (rank 0; the other ranks wait)."""
+        ctx, tc, device, dtype = self.ctx, self.config.train, self.ctx.device, self.dtype
+        if ctx.is_main and self.val_sets:
+            net = self.weights()
+            for name, subset in self.val_sets.items():
+                batches = DataLoader(subset, batch_size=self.batch_size, num_workers=tc.num_workers)
+                with torch.autocast(device.type, dtype=dtype) if dtype is not None else nullcontext():
+                    metrics = evaluate(net, batches, num_samples=1, seed=tc.seed, goal_mask_prob=self.config.goal_mask_prob or 0.5)
+                self.logger.scalars(step, step // self.state.steps_per_epoch, f"val/{name}", metrics)
+                self.say(f"step {step} val/{name}: " + ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if k in _PRINTED_METRICS))
+        ctx.barrier()
+
+    def visualise(self, step: int, batch: dict) -> None:
+        """A plot of sampled and true trajectories and distances for the first images of `batch`."""
+        tc = self.config.train
+        count = min(tc.num_images_log, batch["obs_image"].shape[0])
+        net = self.weights()
+        obs, goal = batch["obs_image"][:count], batch["goal_image"][:count]
+        with torch.no_grad():
+            cond = net.encode(obs, goal)
+            generator = torch.Generator().manual_seed(tc.seed)
+            # A prior that samples from the frames themselves (NaviBridger's cVAE) gets them.
+            frames = {"obs_img": obs} if net.sampling_reads_frames else {}
+            pred = net.sample_from_cond(cond, 8 if net.capabilities.diffusion else 1, generator, **frames)
+            dist_pred = net.predict_distance(cond).squeeze(-1)
+        path = plot_samples(
+            self.run_dir / "images" / f"train_{ckpt.checkpoint_name(step)}.png", obs, goal, batch["actions"][:count], pred,
+            batch["distance"][:count], dist_pred, batch["goal_pos"][:count], title=f"{self.config.arch} step {step}",
+        )
+        self.logger.image(step, "train/samples", path)
 
 
 def _eval_subset(dataset, fraction: float, seed: int):
@@ -228,10 +297,7 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
         # The EfficientNet trunks produce denormal floats; x86 kernels run ~10x slower on them (measured
         # in benchmarks/train_throughput.py). Flushing them to zero changes nothing a loss can see.
         torch.set_flush_denormal(True)
-
-    def say(message: str) -> None:
-        if ctx.is_main:
-            tqdm.write(message, file=sys.stderr)
+    say = functools.partial(say_on_main, ctx)
 
     # ---- run folder (rank 0 decides, everyone agrees)
     run_dir = Path(ctx.broadcast_object(str(run_dir if run_dir is not None else default_run_dir(config))))
@@ -252,9 +318,7 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
         has_test = any(d.test is not None for d in config.datasets)
         test_sets = build_datasets(config.datasets, config.sampling, "test").datasets if has_test else []
     weights = [d.dataset.weight for d in train_set.datasets]
-    order_fn = None
-    if len(set(weights)) > 1:
-        order_fn = lambda n, g: torch.tensor(list(train_set.sampler(n, g)), dtype=torch.int64)  # noqa: E731
+    order_fn = functools.partial(_weighted_order, train_set) if len(set(weights)) > 1 else None
     sampler = DistributedEpochSampler(len(train_set), tc.batch_size, ctx.rank, ctx.world_size, tc.seed, order_fn=order_fn)
     loader = DataLoader(
         train_set, batch_size=sampler.local_batch_size, sampler=sampler, num_workers=tc.num_workers,
@@ -305,45 +369,15 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
         if tc.use_wandb else None,
     )
 
-    def weights_for_eval() -> nn.Module:
-        eval_policy.load_state_dict(ema.state_dict() if ema is not None else policy.state_dict())
-        return eval_policy.eval()
-
-    def validate() -> None:
-        if ctx.is_main and val_sets:
-            net = weights_for_eval()
-            for name, subset in val_sets.items():
-                batches = DataLoader(subset, batch_size=sampler.local_batch_size, num_workers=tc.num_workers)
-                with torch.autocast(device.type, dtype=dtype) if dtype is not None else nullcontext():
-                    metrics = evaluate(net, batches, num_samples=1, seed=tc.seed, goal_mask_prob=config.goal_mask_prob or 0.5)
-                logger.scalars(step, step // steps_per_epoch, f"val/{name}", metrics)
-                say(f"step {step} val/{name}: " + ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if k in ("noise_loss_goal", "bridge_loss_goal", "dist_mse", "gc_action_mse", "action_loss", "cvae_rec_loss")))
-        ctx.barrier()
-
-    def visualise(batch: dict) -> None:
-        count = min(tc.num_images_log, batch["obs_image"].shape[0])
-        net = weights_for_eval()
-        obs, goal = batch["obs_image"][:count], batch["goal_image"][:count]
-        with torch.no_grad():
-            cond = net.encode(obs, goal)
-            generator = torch.Generator().manual_seed(tc.seed)
-            # A prior that samples from the frames themselves (NaviBridger's cVAE) gets them.
-            frames = {"obs_img": obs} if net.sampling_reads_frames else {}
-            pred = net.sample_from_cond(cond, 8 if net.capabilities.diffusion else 1, generator, **frames)
-            dist_pred = net.predict_distance(cond).squeeze(-1)
-        path = plot_samples(
-            run_dir / "images" / f"train_{ckpt.checkpoint_name(step)}.png", obs, goal, batch["actions"][:count], pred,
-            batch["distance"][:count], dist_pred, batch["goal_pos"][:count], title=f"{config.arch} step {step}",
-        )
-        logger.image(step, "train/samples", path)
+    evaluation = EvalCopy(config, ctx, state, eval_policy, val_sets, sampler.local_batch_size, dtype, logger, run_dir, say)
 
     # ---- the loop
     bar = TrainingProgress(tqdm, total_steps, step, tc.max_minutes, disable=not (ctx.is_main and tc.progress_bar), desc=config.arch)
-    window: dict[str, torch.Tensor] = defaultdict(lambda: torch.zeros((), device=device))
+    window: dict[str, torch.Tensor] = defaultdict(functools.partial(torch.zeros, (), device=device))
     window_steps, window_time, data_time = 0, time.perf_counter(), 0.0
     deadline = time.monotonic() + 60.0 * tc.max_minutes if tc.max_minutes is not None else None
     if tc.eval_at_start and step == 0:
-        validate()
+        evaluation.validate(step)
         window_time = time.perf_counter()
     interrupted = False
     try:
@@ -381,10 +415,10 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
                 side_start = time.perf_counter()  # visualising, validating and saving do not count as training time
                 # Sample plots show a navigation policy's trajectories (not a prior network trained on its own).
                 if tc.image_log_freq and step % tc.image_log_freq == 0 and ctx.is_main and policy.config.navigation:
-                    visualise(batch)
+                    evaluation.visualise(step, batch)
                 end_of_epoch = step % steps_per_epoch == 0
                 if tc.eval_freq and ((end_of_epoch and (step // steps_per_epoch) % tc.eval_freq == 0) or last):
-                    validate()
+                    evaluation.validate(step)
                 if (tc.checkpoint_every and step % tc.checkpoint_every == 0) or end_of_epoch or last:
                     state.save(run_dir, step, ctx, config, tc.keep_checkpoints)
                 window_time += time.perf_counter() - side_start
