@@ -235,8 +235,12 @@ class NaviBridgerConfig(NomadConfig):
 
     arch: ClassVar[str] = "navibridger"
     model_types: ClassVar[tuple[str, ...]] = ("navibridge",)
-    # The bridge sampler has no ONNX graphs yet (export_graphs empty).
-    capabilities: ClassVar[Capabilities] = Capabilities(sampler="bridge", goal_masking=True, objective="bridge")
+    # The bridge graphs of deploy/onnx_export.py; a policy keeps only its prior's (states head, cVAE decoder).
+    capabilities: ClassVar[Capabilities] = Capabilities(
+        sampler="bridge", goal_masking=True, objective="bridge",
+        export_graphs=(*ENCODER_GRAPHS, "bridge_denoiser", "bridge_film_biases", "bridge_denoiser_biased", "states_head",
+                       "cvae_frames", "cvae_decoder"),
+    )
     action_dim: int = 2
     class_num: int = 5
     sigma_data: float = 0.5
@@ -327,7 +331,7 @@ class CVAEPriorConfig(NaviBridgerConfig):
 
     arch: ClassVar[str] = "navibridger_cvae"
     model_types: ClassVar[tuple[str, ...]] = ("cvae",)
-    capabilities: ClassVar[Capabilities] = dataclasses.replace(NaviBridgerConfig.capabilities, objective="cvae_prior")
+    capabilities: ClassVar[Capabilities] = dataclasses.replace(NaviBridgerConfig.capabilities, objective="cvae_prior", export_graphs=())
     navigation: ClassVar[bool] = False
     train_params: dict[str, Any] | None = None
 

@@ -59,6 +59,23 @@ class BiasedUnet(nn.Module):
         return self.unet.forward_biased(sample, biases)
 
 
+class BiasedBridgeDenoiser(nn.Module):
+    """NaviBridger's preconditioned denoiser D(x, sigma) = c_skip x + c_out F(c_in x) with the UNet's FiLM biases given
+    (they carry the network time of sigma and the condition), as a module's forward for ONNX export
+    (`bridge_denoiser_biased`): sample (B, L, 2), sigma (B,), biases [(1, C_i)] -> denoised (B, L, 2), unclamped.
+    The same expression as `NaviBridgerPolicy.denoise`."""
+
+    def __init__(self, unet: nn.Module, sigma_max: float, sigma_data: float) -> None:
+        super().__init__()
+        self.unet, self.sigma_max, self.sigma_data = unet, sigma_max, sigma_data
+
+    def forward(self, sample: torch.Tensor, sigma: torch.Tensor, biases: list[torch.Tensor]) -> torch.Tensor:
+        from strnet.models.navibridger import bridge_scalings
+
+        c_skip, c_out, c_in = (c.reshape(-1, 1, 1) for c in bridge_scalings(sigma, self.sigma_max, self.sigma_data))
+        return c_out * self.unet.forward_biased(c_in * sample, biases) + c_skip * sample
+
+
 def matmul_unet(unet: nn.Module) -> nn.Module:
     """A copy of the UNet's module tree whose Conv1d layers are MatmulConv1d; parameters are shared."""
     shared = {id(tensor): tensor for tensor in [*unet.parameters(), *unet.buffers()]}

@@ -9,6 +9,12 @@
   noise_predictor_biased.onnx  sample (B, L, 2), bias_0 .. bias_{n-1} (1, C_i) -> noise       (NoMaD, STRNet)
   action_head.onnx     cond (B, 32) -> waypoints (B, L, 2 or 4)                               (ViNT)
   distance_head.onnx   cond (B, D') -> distance (B, 1)
+  bridge_denoiser.onnx sample (B, L, 2), sigma (B,) float32, cond (B, D) -> denoised (B, L, 2)   (NaviBridger)
+  bridge_film_biases.onnx  sigma (S,), cond (S, D) -> bias_0 .. bias_{n-1} (S, C_i)           (NaviBridger)
+  bridge_denoiser_biased.onnx  sample (B, L, 2), sigma (B,), bias_0 .. (1, C_i) -> denoised   (NaviBridger)
+  states_head.onnx     cond (B, D) -> class_probs (B, class_num), coords (B, L, 2)   (NaviBridger, handcraft prior)
+  cvae_frames.onnx     obs_img (B, 3(c+1), H, W) -> frame_features (B, 512)          (NaviBridger, cvae prior)
+  cvae_decoder.onnx    frame_features (B, 512), latent (B, latent_dim) -> prior (B, L, 2)  (NaviBridger, cvae prior)
 and `strnet_onnx.yaml` with the policy config, the action range, the DDPM schedule and `preprocessing`
 (what a caller in any language must do: RGB order, the resize / crop rule, ImageNet mean / std, the
 frame order, the goal-mask convention 1 = masked, how waypoints become metres), so that the
@@ -16,10 +22,18 @@ onnxruntime backend (onnx_backend.py) can sample without PyTorch. Each graph car
 `preprocessing` as JSON in its metadata (`strnet.preprocessing`), and its batch axis has a name
 that says what it counts (`DYNAMIC_AXES`: frames, batch, samples, timesteps). The EfficientNet trunks switch to
 plain swish first (`export_friendly`, numerically identical). ViNT's fusion has no mask input.
-The last two split the noise predictor as strnet's deployment sampler does (cached_sampler.py): the FiLM
-biases of the UNet's residual blocks once per control step, then the UNet with its 1-D convolutions
-as matrix products; the onnxruntime backend samples with them and keeps `noise_predictor` for
-`sample_reference`.
+`film_biases` and `noise_predictor_biased` split the noise predictor as strnet's deployment sampler does
+(cached_sampler.py): the FiLM biases of the UNet's residual blocks once per control step, then the UNet
+with its 1-D convolutions as matrix products; the onnxruntime backend samples with them and keeps
+`noise_predictor` for `sample_reference`.
+
+NaviBridger's graphs are one evaluation of the bridge's preconditioned denoiser
+D(x, sigma) = c_skip x + c_out F(c_in x, 250 ln sigma, cond) (unclamped; the sampler clamps), the same split
+into FiLM biases per sigma and a biased denoiser (CachedBridgeSampler's caching), and what the prior needs:
+the states head (handcraft) or the cVAE decoder in two parts, the frames' share of its first layer
+(`cvae_frames`, once per control step) and the rest (`cvae_decoder`, per sample). The metadata carries the
+sampling schedule `sigmas` (float32 values, final 0) so that the backend's Heun sampler (onnx_backend.py)
+evaluates the denoiser at exactly the sigmas PyTorch does.
 """
 
 from __future__ import annotations
@@ -35,7 +49,18 @@ OPSET = 18
 DYNAMIC_AXES = {
     "obs_trunk": "frames", "goal_trunk": "batch", "fusion": "batch", "noise_predictor": "samples",
     "film_biases": "timesteps", "noise_predictor_biased": "samples", "action_head": "batch", "distance_head": "batch",
+    "bridge_denoiser": "samples", "bridge_film_biases": "sigmas", "bridge_denoiser_biased": "samples", "states_head": "batch",
+    "cvae_frames": "batch", "cvae_decoder": "samples",
 }
+# The output names of each graph (the FiLM-bias graphs: bias_0 .. bias_{n-1}, set at export).
+GRAPH_OUTPUTS = {
+    "obs_trunk": ["obs_tokens"], "goal_trunk": ["goal_tokens"], "fusion": ["cond"], "noise_predictor": ["noise"],
+    "noise_predictor_biased": ["noise"], "action_head": ["waypoints"], "distance_head": ["distance"],
+    "bridge_denoiser": ["denoised"], "bridge_denoiser_biased": ["denoised"], "states_head": ["class_probs", "coords"],
+    "cvae_frames": ["frame_features"], "cvae_decoder": ["prior"],
+}
+FILM_GRAPHS = ("film_biases", "bridge_film_biases")  # one output per UNet residual block
+BIASED_GRAPHS = ("noise_predictor_biased", "bridge_denoiser_biased")  # FiLM biases in, (1, C_i) each
 
 
 def preprocessing_metadata(config) -> dict[str, Any]:
@@ -131,34 +156,62 @@ GRAPH_QUERIES = {
     "film_biases": lambda policy: lambda timestep, cond: tuple(policy.noise_pred_net.film_biases(timestep, cond)),
     "action_head": lambda policy: policy.predict_actions,
     "distance_head": lambda policy: policy.predict_distance,
+    "bridge_denoiser": lambda policy: lambda sample, sigma, cond: policy.denoise(sample, sigma, cond)[1],
+    "bridge_film_biases": lambda policy: lambda sigma, cond: tuple(policy.noise_pred_net.film_biases(_network_time(sigma), cond)),
+    "states_head": lambda policy: policy.predict_states,
+    "cvae_frames": lambda policy: policy.prior.module.frame_features,
+    "cvae_decoder": lambda policy: policy.prior.module.decode_features,
 }
+
+
+def _network_time(sigma):
+    from strnet.models.navibridger import network_time
+
+    return network_time(sigma)
+
+
+def _biased_module(name: str, policy):
+    """The UNet with its FiLM biases given and its convolutions as matrix products (cached_sampler.py)."""
+    from strnet.deploy.cached_sampler import BiasedBridgeDenoiser, BiasedUnet, matmul_unet
+
+    unet = matmul_unet(policy.noise_pred_net)
+    if name == "noise_predictor_biased":
+        return BiasedUnet(unet)
+    return BiasedBridgeDenoiser(unet, policy.config.sigma_max, policy.config.sigma_data)
 
 
 def _graph_modules(policy) -> dict[str, Any]:
     """{graph name: module whose forward is that query}, in the order of the policy's export graphs."""
     from torch import nn
 
-    from strnet.deploy.cached_sampler import BiasedUnet, matmul_unet
-
     class Query(nn.Module):
         """One policy query as a module's forward (the policy's parameters are shared). Up to three
-        inputs; the exporter passes as many as the graph has (fusion: two without a goal mask)."""
+        inputs; the exporter passes as many as the graph has (fusion: two without a goal mask). A query
+        bound to a module outside the policy's tree (the cVAE prior's) registers that module too, so its
+        weights are the graph's parameters."""
 
         def __init__(self, query) -> None:
             super().__init__()
             self.policy = policy
+            owner = getattr(query, "__self__", None)
+            if isinstance(owner, nn.Module) and owner is not policy:
+                self.owner = owner
             self.query = query
 
         def forward(self, a, b=None, c=None):
             return self.query(*(x for x in (a, b, c) if x is not None))
 
+    graphs = _require_graphs(policy)
+    return {name: _biased_module(name, policy) if name in BIASED_GRAPHS else Query(GRAPH_QUERIES[name](policy)) for name in graphs}
+
+
+def _require_graphs(policy) -> tuple[str, ...]:
     graphs = policy.capabilities.export_graphs
     if not graphs:
-        raise ValueError(f"the {policy.arch} policy has no ONNX graphs (its Capabilities.export_graphs is empty)")
-    return {
-        name: BiasedUnet(matmul_unet(policy.noise_pred_net)) if name == "noise_predictor_biased" else Query(GRAPH_QUERIES[name](policy))
-        for name in graphs
-    }
+        what = "" if getattr(policy.config, "navigation", True) else (
+            " (it is not a navigation policy but a network trained for one: export the policy that uses it)")
+        raise ValueError(f"the {policy.arch} model has no ONNX graphs (its Capabilities.export_graphs is empty){what}")
+    return graphs
 
 
 @contextlib.contextmanager
@@ -211,6 +264,26 @@ def example_inputs(policy, batch: int = 2) -> dict[str, dict[str, Any]]:
         with torch.no_grad():
             biases = policy.noise_pred_net.film_biases(torch.zeros(1, dtype=torch.int64), torch.randn(1, cond_dim, generator=g))
         inputs["noise_predictor_biased"] = {"sample": inputs["noise_predictor"]["sample"], **bias_inputs(biases)}
+    if "bridge_denoiser" in graphs:
+        # Sigmas the sampler evaluates, the first one (sigma_max - 1e-4, where c_in x cancels most) included.
+        sigmas = policy.sampler_sigmas().flip(0)
+        sigma = sigmas[torch.arange(batch) % len(sigmas)].contiguous()
+        inputs["bridge_denoiser"] = {
+            "sample": torch.randn(batch, config.len_traj_pred, 2, generator=g), "sigma": sigma,
+            "cond": torch.randn(batch, cond_dim, generator=g),
+        }
+        inputs["bridge_film_biases"] = {k: inputs["bridge_denoiser"][k] for k in ("sigma", "cond")}
+        with torch.no_grad():
+            biases = policy.noise_pred_net.film_biases(_network_time(sigma[:1]), torch.randn(1, cond_dim, generator=g))
+        inputs["bridge_denoiser_biased"] = {"sample": inputs["bridge_denoiser"]["sample"],
+                                            "sigma": sigma[:1].expand(batch).contiguous(), **bias_inputs(biases)}
+    if "states_head" in graphs:
+        inputs["states_head"] = {"cond": torch.randn(batch, cond_dim, generator=g)}
+    if "cvae_frames" in graphs:
+        cvae = policy.prior.module
+        inputs["cvae_frames"] = {"obs_img": torch.randn(batch, 3 * (c + 1), h, w, generator=g)}
+        inputs["cvae_decoder"] = {"frame_features": torch.randn(batch, cvae.HIDDEN, generator=g),
+                                  "latent": torch.randn(batch, cvae.latent_dim, generator=g)}
     return inputs
 
 
@@ -231,14 +304,15 @@ def export_onnx(policy, out_dir: str | os.PathLike, optimize: bool = True) -> di
     import torch
     import yaml
 
+    _require_graphs(policy)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     policy = copy.deepcopy(policy).cpu().eval()
     for trunk in policy.trunks():
-        trunk.export_friendly()
+        if hasattr(trunk, "export_friendly"):  # EfficientNet's memory-efficient swish; other trunks export as they are
+            trunk.export_friendly()
     modules = _graph_modules(policy)
-    outputs = {"obs_trunk": ["obs_tokens"], "goal_trunk": ["goal_tokens"], "fusion": ["cond"], "noise_predictor": ["noise"],
-               "noise_predictor_biased": ["noise"], "action_head": ["waypoints"], "distance_head": ["distance"]}
+    outputs = dict(GRAPH_OUTPUTS)
     inputs = example_inputs(policy)
     preprocessing = preprocessing_metadata(policy.config)
     paths: dict[str, Path] = {}
@@ -247,11 +321,14 @@ def export_onnx(policy, out_dir: str | os.PathLike, optimize: bool = True) -> di
         path = out_dir / f"{name}.onnx"
         batch = torch.export.Dim("batch", min=1, max=4096)
         arguments, dynamic = tuple(args.values()), tuple({0: batch} for _ in args)
-        if name == "film_biases":
+        if name in FILM_GRAPHS:
             outputs[name] = list(bias_inputs(policy.noise_pred_net.residual_blocks()))
-        if name == "noise_predictor_biased":
-            # One sample batch; the biases stay (1, C_i) and broadcast over it.
-            arguments, dynamic = (args["sample"], list(arguments[1:])), ({0: batch}, [None] * (len(args) - 1))
+        if name in BIASED_GRAPHS:
+            # One sample batch (and its sigmas); the biases stay (1, C_i) and broadcast over it.
+            leading = [k for k in ("sample", "sigma") if k in args]
+            biases = [args[k] for k in args if k not in leading]
+            arguments = (*(args[k] for k in leading), biases)
+            dynamic = (*({0: batch} for _ in leading), [None] * len(biases))
         # The dynamo exporter: the TorchScript one cannot keep STRNet's pooling and roll sizes static
         # under a dynamic batch axis.
         with torch.no_grad(), _exportable_strnet_pooling(), _quiet():
@@ -266,11 +343,28 @@ def export_onnx(policy, out_dir: str | os.PathLike, optimize: bool = True) -> di
         "arch": policy.arch, "config": config, "graphs": {k: p.name for k, p in paths.items()}, "opset": OPSET,
         "dynamic_axes": {k: DYNAMIC_AXES[k] for k in paths}, "preprocessing": preprocessing,
     }
-    if policy.capabilities.sampler == "ddpm":
-        scheduler = policy.noise_scheduler
-        metadata["action_min"] = [float(v) for v in policy.action_min]
-        metadata["action_max"] = [float(v) for v in policy.action_max]
-        metadata["alphas_cumprod"] = [float(v) for v in scheduler.alphas_cumprod]
-        metadata["timesteps"] = [int(t) for t in scheduler.timesteps]
+    metadata.update(SAMPLER_METADATA.get(policy.capabilities.sampler, lambda _: {})(policy))
     (out_dir / METADATA_FILE).write_text(yaml.safe_dump(metadata, sort_keys=False))
     return paths
+
+
+def _action_range(policy) -> dict[str, Any]:
+    return {"action_min": [float(v) for v in policy.action_min], "action_max": [float(v) for v in policy.action_max]}
+
+
+def _ddpm_metadata(policy) -> dict[str, Any]:
+    scheduler = policy.noise_scheduler
+    return {**_action_range(policy), "alphas_cumprod": [float(v) for v in scheduler.alphas_cumprod],
+            "timesteps": [int(t) for t in scheduler.timesteps]}
+
+
+def _bridge_metadata(policy) -> dict[str, Any]:
+    """The Heun bridge sampler's settings; `sigmas` are the float32 schedule values (written exactly as doubles)."""
+    config = policy.config
+    return {**_action_range(policy), "sigmas": [float(v) for v in policy.sigmas], "prior_policy": config.prior_policy,
+            "sigma_max": float(config.sigma_max), "churn_step_ratio": float(config.churn_step_ratio),
+            "guidance": float(config.guidance), "clip_denoised": bool(config.clip_denoised)}
+
+
+# What the backend's sampler reads from strnet_onnx.yaml, by `Capabilities.sampler` (regression: nothing).
+SAMPLER_METADATA = {"ddpm": _ddpm_metadata, "bridge": _bridge_metadata}

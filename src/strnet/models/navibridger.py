@@ -20,6 +20,7 @@ rounding matters (near sigma = T the factor 1 - sigma^2/T^2 is about 2e-5).
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import math
 from pathlib import Path
@@ -30,8 +31,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from strnet.config import CVAEPriorConfig, NaviBridgerConfig
+from strnet.config import Capabilities, CVAEPriorConfig, NaviBridgerConfig
 from strnet.models import diffusion
+from strnet.models.handcraft_prior import HandcraftRule
 from strnet.models.official import OFFICIAL_LAYOUTS, CheckpointError, OfficialLayout, State
 from strnet.models.policy import NOMAD_TEMPLATE, POLICIES, VISION_TRUNKS, NavPolicy, build_nomad_encoder, infer_nomad_encoder, infer_unet
 from strnet.registry import Registry
@@ -240,9 +242,18 @@ class ConditionalVAE(nn.Module):
         """One observation stack (1, 3(c+1), H, W) and N latents (N, latent_dim) -> naction (N, L, 2): `decode` of the
         stack repeated N times, with the first layer's frame part (110,592 x 512 at the default, nearly all of the
         decoder's work) computed once instead of per sample. Equal to `decode` to float rounding."""
+        return self.decode_features(self.frame_features(obs_img), latent)
+
+    def frame_features(self, obs_img: torch.Tensor) -> torch.Tensor:
+        """obs_img (B, 3(c+1), H, W) -> (B, 512): the decoder's first layer on the frames alone, bias included (the
+        part that all latents of one stack share; the ONNX graph `cvae_frames`)."""
         first = self.decoder.model[0]
-        frames_part = F.linear(obs_img.flatten(1), first.weight[:, : self.cond_dim], first.bias)  # (1, hidden)
-        hidden = frames_part + F.linear(latent, first.weight[:, self.cond_dim :])
+        return F.linear(obs_img.flatten(1), first.weight[:, : self.cond_dim], first.bias)
+
+    def decode_features(self, frame_features: torch.Tensor, latent: torch.Tensor) -> torch.Tensor:
+        """frame_features (B or 1, 512), latent (B, latent_dim) -> naction (B, L, 2): the rest of the decoder (the ONNX
+        graph `cvae_decoder`)."""
+        hidden = frame_features + F.linear(latent, self.decoder.model[0].weight[:, self.cond_dim :])
         out = self.decoder.model[1:](hidden)
         return out.reshape(-1, self.len_traj_pred, self.action_dim)
 
@@ -437,6 +448,7 @@ class Prior:
 
     name = ""
     needs_observations = False
+    export_graphs: tuple[str, ...] = ()  # the ONNX graphs (deploy/onnx_export.py) that sampling from this prior needs
     module: nn.Module | None = None  # a network of its own, moved with the policy, never trained with it
 
     def sample(self, policy: "NaviBridgerPolicy", cond: torch.Tensor, obs_img: torch.Tensor | None,
@@ -469,24 +481,20 @@ class GaussianPrior(Prior):
 
 @PRIORS.register("handcraft")
 class HandcraftPrior(Prior):
-    """The rule-based prior: a direction class drawn from the states head's probabilities, an angle in that
-    class's bin and a path length around the states head's end point (both with a spread that grows as the
-    class probability falls), and a parabola through the origin and that end point.
+    """The rule-based prior (handcraft_prior.py, shared with the onnxruntime backend): a direction class drawn
+    from the states head's probabilities, an angle in that class's bin and a path length around the states
+    head's end point (both with a spread that grows as the class probability falls), and a parabola through
+    the origin and that end point.
 
-    Kept as the reference computes it, defects included (docs/design.md lists them): the points are
-    stacked as (parabola value, linear coordinate), the origin is the first of the L points, and the
-    draws come from numpy's legacy generator (`rng`) next to the torch one (the class).
+    Kept as the reference computes it, defects included (docs/design.md lists them); the class comes from
+    `torch.multinomial` on the torch generator, the other draws from numpy's legacy generator (`rng`).
     """
 
     name = "handcraft"
+    export_graphs = ("states_head",)
 
     def __init__(self, config: NaviBridgerConfig) -> None:
-        self.angle_ranges = [tuple(r) for r in config.angle_ranges]
-        self.angle_std = (config.min_std_angle, config.max_std_angle)
-        self.length_std = (config.min_std_length, config.max_std_length)
-        self.len_traj_pred = config.len_traj_pred
-        self.low = np.asarray(config.action_stats["min"], dtype=np.float64)
-        self.high = np.asarray(config.action_stats["max"], dtype=np.float64)
+        self.rule = HandcraftRule.from_config(config)
 
     def sample(self, policy, cond, obs_img, generator, rng):
         probs, coords = policy.predict_states(cond)
@@ -500,37 +508,12 @@ class HandcraftPrior(Prior):
         (vertex) on `rng`. Without `rng` one is seeded from a draw of `generator` first."""
         if rng is None:
             rng = np.random.RandomState(int(torch.randint(0, 2**31 - 1, (1,), generator=generator, device=_device(generator))))
-        probs, coords = probs.detach().float().cpu(), coords.detach().float().cpu()
-        rows = []
-        draws: dict[str, list] = {"category": [], "angle": [], "length": [], "h": []}
-        for p, c in zip(probs, coords):
-            category = int(torch.multinomial(p.to(_device(generator)), 1, generator=generator).item())
-            confidence = p[category]
-            angle_std = self.angle_std[0] + (self.angle_std[1] - self.angle_std[0]) * (1 - confidence)
-            length_std = self.length_std[0] + (self.length_std[1] - self.length_std[0]) * (1 - confidence)
-            length_mean = torch.sqrt(c[-1, 0] ** 2 + c[-1, 1] ** 2)
-            low, high = self.angle_ranges[category]
-            angle = rng.normal(loc=(low + high) / 2, scale=float(angle_std))
-            length = rng.normal(loc=float(length_mean), scale=float(length_std))
-            x_end = length * np.cos(np.radians(angle))
-            y_end = length * np.sin(np.radians(angle))
-            if y_end >= 0:
-                h = rng.uniform(x_end, x_end * 2)
-            else:
-                middle, half = x_end / 2, x_end / 2
-                h = rng.uniform(middle - half / 2, middle - half / 4)
-            a = y_end / (x_end * (x_end - 2 * h))
-            k = -a * h**2
-            xs = np.linspace(0, x_end, self.len_traj_pred)
-            rows.append(np.stack((a * (xs - h) ** 2 + k, xs), axis=1))  # (y(x), x): the reference's order
-            for name, value in zip(draws, (category, angle, length, h)):
-                draws[name].append(value)
-        positions = np.stack(rows)
-        deltas = np.diff(positions, axis=1, prepend=np.zeros_like(positions[:, :1]))
-        normalized = (deltas - self.low) / (self.high - self.low) * 2 - 1
-        if record is not None:
-            record.update({k: np.asarray(v) for k, v in draws.items()}, positions=positions)
-        return torch.from_numpy(normalized).float()
+
+        def category(p: np.ndarray) -> int:
+            return int(torch.multinomial(torch.from_numpy(p).to(_device(generator)), 1, generator=generator).item())
+
+        probs, coords = probs.detach().float().cpu().numpy(), coords.detach().float().cpu().numpy()
+        return torch.from_numpy(self.rule.sample(probs, coords, category, rng, record))
 
 
 def _device(generator: torch.Generator | None) -> torch.device:
@@ -543,6 +526,7 @@ class CVAEPrior(Prior):
 
     name = "cvae"
     needs_observations = True
+    export_graphs = ("cvae_frames", "cvae_decoder")
 
     def __init__(self, config: NaviBridgerConfig) -> None:
         self.module = ConditionalVAE(cvae_input_size(config), config.len_traj_pred, config.latent_dim, config.layer, config.action_dim)
@@ -598,6 +582,14 @@ class NaviBridgerPolicy(NavPolicy):
     @property
     def sampling_reads_frames(self) -> bool:
         return self.prior.needs_observations
+
+    @property
+    def capabilities(self) -> Capabilities:
+        """The architecture's, with the ONNX graphs of this policy's prior only: the states head for handcraft, the cVAE
+        decoder for cvae, neither for gaussian (`Prior.export_graphs`)."""
+        declared = self.config.capabilities
+        unused = {g for name in PRIORS.names() for g in PRIORS.get(name).export_graphs} - set(self.prior.export_graphs)
+        return dataclasses.replace(declared, export_graphs=tuple(g for g in declared.export_graphs if g not in unused))
 
     @property
     def nfe(self) -> int:
