@@ -34,6 +34,9 @@ def _headless_miniworld():
             "packages libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libglu1-mesa "
             f"(scripts/setup.sh does both): {error}"
         ) from error
+    from strnet.sim.textures import install
+
+    install()  # MiniWorld's texture loader converts pixels in pure Python (strnet.sim.textures)
     return miniworld, entity
 
 
