@@ -39,8 +39,29 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def build_agent(spec: str, arch: str | None, device: str, num_samples: int, localisation: str = "learned"):
-    """-> (agent, label for the report)."""
+def load_navigation_policy(spec: str, arch: str | None, device: str):
+    """The policy `--policy` names; a checkpoint of a model that does not navigate (NaviBridger's cVAE prior, what
+    `strnet train -c cvae.yaml` trains) is an error naming the folder and what bench expects."""
+    from strnet.config import CONFIGS
+    from strnet.loading import load_policy
+
+    policy = load_policy(spec, arch=arch, device=device)
+    if not getattr(policy.config, "navigation", True):
+        policies = sorted(name for name, config in CONFIGS.items() if getattr(config, "navigation", True))
+        users = sorted(name for name, config in CONFIGS.items()
+                       if getattr(config, "navigation", True) and "prior_checkpoint" in getattr(config, "__dataclass_fields__", {}))
+        raise ValueError(
+            f"--policy {spec}: this checkpoint holds a {policy.arch} model, a network trained for another policy to use, not a "
+            f"navigation policy. strnet bench --policy expects the checkpoint of a navigation policy ({', '.join(policies)}): "
+            f"a `strnet train` run of a policy config, or a reference checkpoint. To benchmark with this model, train a "
+            f"{' or '.join(users)} policy that reads it (training YAML: prior_policy: cvae, prior_checkpoint: {spec}) and "
+            "pass that run to --policy"
+        )
+    return policy
+
+
+def build_agent(spec: str, arch: str | None, device: str, num_samples: int, localisation: str = "learned", policy=None):
+    """-> (agent, label for the report); `policy`: already loaded from `spec`."""
     from strnet.evaluation.agents import AGENTS
 
     if spec in AGENTS:
@@ -49,9 +70,8 @@ def build_agent(spec: str, arch: str | None, device: str, num_samples: int, loca
                              "the distance head (the expert localises with the true pose, the random agent not at all)")
         return AGENTS.build(spec), spec
     from strnet.evaluation.policy_agent import NavigationConfig, PolicyAgent
-    from strnet.loading import load_policy
 
-    policy = load_policy(spec, arch=arch, device=device)
+    policy = policy if policy is not None else load_navigation_policy(spec, arch, device)
     agent = PolicyAgent(policy, NavigationConfig(num_samples=num_samples, localisation=localisation), device=device)
     return agent, f"{Path(spec).name}, {localisation} localisation"
 
@@ -77,11 +97,15 @@ def run(args) -> int:
     if args.batch_episodes < 1:
         raise ValueError(f"--batch-episodes must be >= 1, got {args.batch_episodes}")
     out = Path(args.out)
+    from strnet.evaluation.agents import AGENTS
+
+    # Loaded (and checked to be a navigation policy) before a simulator starts, for either runner.
+    policy = None if args.policy in AGENTS else load_navigation_policy(args.policy, args.arch, args.device)
     if args.batch_episodes > 1:
         from strnet.evaluation.batched_runner import build_agents, run_tasks_batched
 
         agents, label, batcher = build_agents(args.policy, args.batch_episodes, args.arch, args.device, args.num_samples,
-                                              args.localisation)
+                                              args.localisation, policy=policy)
         agent = agents[0]
         out.mkdir(parents=True, exist_ok=True)
         with open(out / "episodes.jsonl", "w") as f:
@@ -89,7 +113,7 @@ def run(args) -> int:
                                         on_record=lambda r: (f.write(json.dumps(r) + "\n"), f.flush()),
                                         progress=not args.no_progress)
     else:
-        agent, label = build_agent(args.policy, args.arch, args.device, args.num_samples, args.localisation)
+        agent, label = build_agent(args.policy, args.arch, args.device, args.num_samples, args.localisation, policy=policy)
         sim = NavSim(SimConfig(image_size=tuple(args.image_size)), render=True)
         out.mkdir(parents=True, exist_ok=True)
         with open(out / "episodes.jsonl", "w") as f:
