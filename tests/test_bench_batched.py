@@ -62,6 +62,7 @@ def test_batched_expert_equals_sequential():
     assert [(r["task"], r["episode"]) for r in seen] == [(r["task"], r["episode"]) for r in sequential]
 
 
+@pytest.mark.slow  # 21 s and 16 s in the fast selection (2 workers, load ~3)
 @pytest.mark.parametrize("arch,extra", [("strnet", dict(gnn_layers=1, K_list=[8])), ("nomad", {})])
 def test_batched_policy_equals_sequential(arch, extra):
     torch.manual_seed(0)

@@ -57,6 +57,7 @@ def test_every_graph_matches_torch(exported):
                 np.testing.assert_allclose(g, e, atol=1e-4, err_msg=name)
 
 
+@pytest.mark.slow  # the module's export fixture took 131 s in the fast selection (2 workers, load ~3)
 def test_numpy_ddpm_sampler_matches_torch(exported):
     policy, backend = exported
     cond = torch.randn(1, 256, generator=torch.Generator().manual_seed(3))
@@ -68,6 +69,7 @@ def test_numpy_ddpm_sampler_matches_torch(exported):
         np.testing.assert_allclose(got, expected, atol=1e-4)
 
 
+@pytest.mark.slow  # the module's export fixture took 131 s in the fast selection (2 workers, load ~3)
 def test_folder_without_film_graphs_samples_the_reference_way(exported):
     _, backend = exported
     older = copy.copy(backend)  # an export from before the FiLM graphs existed
@@ -77,6 +79,7 @@ def test_folder_without_film_graphs_samples_the_reference_way(exported):
     np.testing.assert_array_equal(got, backend.sample_reference(cond, 3, np.random.default_rng(1)))
 
 
+@pytest.mark.slow  # the module's export fixture took 131 s in the fast selection (2 workers, load ~3)
 def test_onnx_navigator_localises_like_torch(exported):
     """Same windows and distances over a topomap. The closest node is given (the oracle localisation):
     this untrained policy predicts the same distance for every node to 6 decimals, so an arg-min would
@@ -95,6 +98,7 @@ def test_onnx_navigator_localises_like_torch(exported):
     assert [d.window for d in decisions["onnx"]] == [(0, 4), (1, 4), (2, 4)]
 
 
+@pytest.mark.slow  # the module's export fixture took 131 s in the fast selection (2 workers, load ~3)
 def test_graphs_carry_preprocessing_and_axis_names(exported):
     """A caller without strnet's Python finds the preprocessing and a named batch axis in every graph."""
     import json

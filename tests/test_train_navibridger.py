@@ -59,6 +59,7 @@ def test_direction_category_bins_the_last_waypoint():
     assert direction_category(waypoints, ranges).tolist() == [0, 1, 2, 3, 4, 4]
 
 
+@pytest.mark.slow  # 35 s and 23 s in the fast selection (2 workers, load ~3)
 @pytest.mark.parametrize("model_type, extra", [
     ("navibridge", {"prior_policy": "handcraft", "obs_encoder": "convnet-small", "alpha": 1e-2}),
     ("cvae", {"train_params": {"batch_size": 4, "lr": 1e-3}}),
