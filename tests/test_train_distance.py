@@ -1,6 +1,7 @@
 """The distance head learns: on 64 fixed samples of a small simulator dataset, an encoder + distance
 head trained with the CPU recipe's trunk and start drives its training MSE below a tenth of the
-mean-label MSE (the label variance) within 300 steps.
+mean-label MSE (the label variance) within 200 steps (measured: 0.022 x for NoMaD, 0.032 x for STRNet;
+at 150 steps STRNet is still at 0.14 x).
 
 Why it did not before (docs/design.md, "Why the distance heads learned nothing"): a head that starts
 near 0 against labels of mean ~10 pulls the whole encoder towards a large constant output, and the
@@ -22,7 +23,7 @@ from strnet.training.config import RunConfig
 from strnet.training.optim import build_optimizer
 from strnet.training.trainer import initial_distance_bias
 
-STEPS = 300
+STEPS = 200
 
 
 @pytest.fixture(scope="module")
