@@ -18,7 +18,7 @@ def test_paired_bootstrap_hand_worked():
     assert np.isnan(seed_means([{"success": False, "path_length": 3.0}], "path_length"))
 
 
-@pytest.mark.slow  # minutes, not the 90 s asked for: 39 min for 6 methods here on a loaded 2-core machine
+@pytest.mark.slow  # 50 s for the three methods here (2 jobs, load ~3); all eight methods took 2 min 13 s
 def test_smoke_experiment(tmp_path, capsys):
     out = tmp_path / "exp"
     results = tmp_path / "docs" / "results.md"
