@@ -20,6 +20,11 @@ Every name is a `NodeParams` field. Its value comes from the ROS parameter of th
 else from the robot.yaml key of that name (`vel_navi_topic` for the velocity topic; the other names
 are strnet keys a robot.yaml may add), else the reference name. The adapters only move these values
 in and out of ROS.
+
+The model is any navigation policy behind either backend (`--backend torch` with a checkpoint, `--backend onnx`
+with a folder of `strnet export onnx`), NaviBridger's three priors included: the Navigator hands a prior that
+samples from the frames (the cvae prior) the context stack with every control step
+(tests/test_deploy_ros_navibridger.py runs the ONNX export through this core and through the ROS 1 node).
 """
 
 from __future__ import annotations
