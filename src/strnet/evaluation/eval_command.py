@@ -42,7 +42,8 @@ def _load_policy(args: argparse.Namespace):
 
 
 def _data_mapping(args: argparse.Namespace, policy, run_raw: dict[str, Any], scratch: Path) -> dict[str, Any]:
-    """A training-style mapping with the sampling keys of the model and the datasets to evaluate."""
+    """A training-style mapping with the datasets to evaluate and their sampling keys (the policy's own
+    keys, context size and the like, come from the policy: `SamplingConfig.from_training_config`)."""
     from strnet.config import read_yaml
     from strnet.data.splits import TRAJ_NAMES_FILE
     from strnet.data.trajectory import list_trajectories
@@ -71,8 +72,6 @@ def _data_mapping(args: argparse.Namespace, policy, run_raw: dict[str, Any], scr
             raise FileNotFoundError(f"--data {data}: neither a training YAML nor a dataset folder")
     if not mapping.get("datasets"):
         raise ValueError("no data to evaluate: pass --data CONFIG.yaml or --data DATA_DIR (the checkpoint has no run config)")
-    cfg = policy.config
-    mapping.update(context_size=cfg.context_size, len_traj_pred=cfg.len_traj_pred, learn_angle=cfg.learn_angle, image_size=list(cfg.image_size))
     return mapping
 
 
@@ -91,7 +90,7 @@ def _eval(args: argparse.Namespace) -> int:
     policy.to(device)
     with tempfile.TemporaryDirectory() as scratch:
         mapping = _data_mapping(args, policy, run_raw, Path(scratch))
-        sampling = SamplingConfig.from_training_config(mapping, cache_dir=args.cache_dir)
+        sampling = SamplingConfig.from_training_config(mapping, policy=policy.config, cache_dir=args.cache_dir)
         results: dict[str, dict[str, float]] = {}
         for i, dataset in enumerate(datasets_from_training_config(mapping)):
             if getattr(dataset, args.split) is None:
