@@ -178,6 +178,12 @@ def test_every_graph_matches_torch(exports, prior):
     assert set(backend.sessions) == ENCODER | BRIDGE | PRIOR_GRAPHS[prior]
     assert backend.metadata["prior_policy"] == prior and backend.sampling_reads_frames == (prior == "cvae")
     np.testing.assert_array_equal(np.asarray(backend.metadata["sigmas"], dtype=np.float32), policy.sigmas.numpy())
+    from strnet.deploy.onnx_export import DYNAMIC_AXES
+
+    for name, session in backend.sessions.items():  # a named batch axis on every input and output (the biases aside)
+        for value in (*session.get_inputs(), *session.get_outputs()):
+            if not (name == "bridge_denoiser_biased" and value.name.startswith("bias_")):
+                assert value.shape[0] == DYNAMIC_AXES[name], (name, value.name, value.shape)
     calls = _torch_calls(policy)
     for batch in (1, 3):  # exported with batch 2: the batch axis is dynamic
         for name, graph_inputs in example_inputs(policy, batch).items():

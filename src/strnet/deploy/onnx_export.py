@@ -20,7 +20,7 @@ and `strnet_onnx.yaml` with the policy config, the action range, the DDPM schedu
 frame order, the goal-mask convention 1 = masked, how waypoints become metres), so that the
 onnxruntime backend (onnx_backend.py) can sample without PyTorch. Each graph carries the same
 `preprocessing` as JSON in its metadata (`strnet.preprocessing`), and its batch axis has a name
-that says what it counts (`DYNAMIC_AXES`: frames, batch, samples, timesteps). The EfficientNet trunks switch to
+that says what it counts (`DYNAMIC_AXES`: frames, batch, samples, timesteps, sigmas). The EfficientNet trunks switch to
 plain swish first (`export_friendly`, numerically identical). ViNT's fusion has no mask input.
 `film_biases` and `noise_predictor_biased` split the noise predictor as strnet's deployment sampler does
 (cached_sampler.py): the FiLM biases of the UNet's residual blocks once per control step, then the UNet
