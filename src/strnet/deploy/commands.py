@@ -218,7 +218,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     export = subparsers.add_parser("export", help="export a policy for deployment")
     export_sub = export.add_subparsers(dest="export_format", metavar="FORMAT")
     export_sub.required = True
-    onnx = export_sub.add_parser("onnx", help="ONNX graphs: obs trunk, goal trunk, fusion, noise predictor / action head, distance head")
+    onnx = export_sub.add_parser("onnx", help="ONNX graphs: obs trunk, goal trunk, fusion, distance head and the policy's action graphs "
+                                "(noise predictor, action head, or NaviBridger's bridge denoiser and its prior's graphs)")
     onnx.add_argument("checkpoint")
     onnx.add_argument("out_dir")
     onnx.add_argument("--config", help="training YAML / config.yaml (default: config.yaml next to the checkpoint)")
