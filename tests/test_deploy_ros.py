@@ -9,10 +9,6 @@ core tested below.
 
 from __future__ import annotations
 
-import os
-import socket
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -24,11 +20,9 @@ from strnet.deploy.pd_controller import pd_command
 from strnet.deploy.robot_config import RobotConfig
 from strnet.deploy.ros_common import NavigationNodeCore, NodeParams, image_payload_to_rgb, rgb_to_image_payload, waypoint_data
 from helpers.deploy import frames, save_checkpoint, tiny_policy
+from helpers.ros import ros1_node
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # conftest.py: torch on one thread in this module
-
-DIST_PACKAGES = "/usr/lib/python3/dist-packages"
-
 
 def test_image_payload_decoding():
     rgb = frames(1, size=(4, 5))[0]
@@ -83,56 +77,21 @@ def test_core_ticks_and_params():
     assert core.on_pd_tick(3.5) == (0.0, 0.0)  # waypoint older than the timeout
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _wait_for_port(port: int, process: subprocess.Popen, timeout: float = 60.0) -> None:
-    """Block until the master accepts connections (it takes seconds to start on a busy machine)."""
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        assert process.poll() is None, f"rosmaster exited with code {process.returncode}"
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.1)
-    raise AssertionError(f"rosmaster did not listen on port {port} within {timeout} s")
-
-
 @pytest.mark.slow
 def test_ros1_node_against_real_master(tmp_path):
-    if DIST_PACKAGES not in sys.path:
-        sys.path.append(DIST_PACKAGES)
-    import rospy
-    from geometry_msgs.msg import Twist
-    from sensor_msgs.msg import Image
-    from std_msgs.msg import Bool, Float32MultiArray
-
-    port = _free_port()
-    env = {**os.environ, "ROS_MASTER_URI": f"http://127.0.0.1:{port}", "ROS_IP": "127.0.0.1", "ROS_HOME": str(tmp_path),
-           "ROS_LOG_DIR": str(tmp_path / "log"), "OMP_NUM_THREADS": "1"}
-    os.environ.update({k: env[k] for k in ("ROS_MASTER_URI", "ROS_IP", "ROS_HOME", "ROS_LOG_DIR")})
     checkpoint = save_checkpoint(tiny_policy("strnet"), tmp_path / "ckpt")
     robot_yaml = tmp_path / "robot.yaml"  # the reference file's keys; its velocity topic must be used
     robot_yaml.write_text("max_v: 0.2\nmax_w: 0.4\nframe_rate: 4\ngraph_rate: 0.3333\nvel_teleop_topic: /cmd_vel_mux/input/teleop\n"
                           "vel_navi_topic: /robot/navi\nvel_recovery_topic: /cmd_vel_mux/input/recovery\n")
-    master = subprocess.Popen(["/usr/bin/python3", "/usr/bin/rosmaster", "--core", "-p", str(port)], env=env,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        _wait_for_port(port, master)
-    except AssertionError:
-        master.kill()
-        raise
-    launcher = f"import sys; sys.path.append({DIST_PACKAGES!r}); from strnet.deploy.ros1_node import main; sys.exit(main())"
-    node = subprocess.Popen(
-        [sys.executable, "-c", launcher, str(checkpoint), "--num-samples", "4", "--robot-config", str(robot_yaml),
-         "__name:=strnet_under_test", "_image_topic:=/camera/image_raw"],
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-    )
-    received: dict[str, list] = {"waypoint": [], "twist": [], "actions": [], "reached": []}
-    try:
+    node_args = [str(checkpoint), "--num-samples", "4", "--robot-config", str(robot_yaml), "__name:=strnet_under_test",
+                 "_image_topic:=/camera/image_raw"]
+    with ros1_node(tmp_path, node_args) as node:
+        import rospy
+        from geometry_msgs.msg import Twist
+        from sensor_msgs.msg import Image
+        from std_msgs.msg import Bool, Float32MultiArray
+
+        received: dict[str, list] = {"waypoint": [], "twist": [], "actions": [], "reached": []}
         rospy.init_node("strnet_camera_test", anonymous=True, disable_signals=True)
         camera = rospy.Publisher("/camera/image_raw", Image, queue_size=1)
         rospy.Subscriber("/waypoint", Float32MultiArray, lambda m: received["waypoint"].append(list(m.data)))
@@ -163,11 +122,3 @@ def test_ros1_node_against_real_master(tmp_path):
         # The command is the reference PD law of a published /waypoint (late messages: wait a little).
         time.sleep(0.5)
         assert moving[0] in {pd_command(wp, 0.2, 0.4, 0.25) for wp in received["waypoint"]}
-    finally:
-        rospy.signal_shutdown("test finished")
-        for process in (node, master):
-            process.terminate()
-            try:
-                process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                process.kill()

@@ -9,9 +9,6 @@ logic is the core.
 from __future__ import annotations
 
 import argparse
-import os
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -20,14 +17,14 @@ import torch
 
 import strnet
 from strnet.deploy.backend import TorchBackend
-from strnet.deploy.navigator import Navigator, NavigatorConfig
+from strnet.deploy.navigator import Navigator
 from strnet.deploy.pd_controller import pd_command
 from strnet.deploy.ros_common import NavigationNodeCore, NodeParams, add_node_arguments, build_navigator, rgb_to_image_payload, waypoint_data
 from strnet.models import navibridger as nb
 
 from helpers.deploy import frames
 from test_deploy_onnx_navibridger import SMALL, TorchDraws, save_run
-from test_deploy_ros import DIST_PACKAGES, _free_port, _wait_for_port
+from helpers.ros import ros1_node
 
 pytestmark = [pytest.mark.usefixtures("one_thread"), pytest.mark.slow]  # each needs an ONNX export (about 40 s here)
 
@@ -82,32 +79,15 @@ def test_node_core_over_the_onnx_export_publishes_what_torch_does(export, tmp_pa
 
 
 def test_ros1_node_runs_the_onnx_export_against_real_master(export, tmp_path):
-    if DIST_PACKAGES not in sys.path:
-        sys.path.append(DIST_PACKAGES)
-    import rospy
-    from sensor_msgs.msg import Image
-    from std_msgs.msg import Float32MultiArray
-
     _, folder = export
-    port = _free_port()
-    env = {**os.environ, "ROS_MASTER_URI": f"http://127.0.0.1:{port}", "ROS_IP": "127.0.0.1", "ROS_HOME": str(tmp_path),
-           "ROS_LOG_DIR": str(tmp_path / "log"), "OMP_NUM_THREADS": "1"}
-    os.environ.update({k: env[k] for k in ("ROS_MASTER_URI", "ROS_IP", "ROS_HOME", "ROS_LOG_DIR")})
-    master = subprocess.Popen(["/usr/bin/python3", "/usr/bin/rosmaster", "--core", "-p", str(port)], env=env,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        _wait_for_port(port, master)
-    except AssertionError:
-        master.kill()
-        raise
-    launcher = f"import sys; sys.path.append({DIST_PACKAGES!r}); from strnet.deploy.ros1_node import main; sys.exit(main())"
-    node = subprocess.Popen(
-        [sys.executable, "-c", launcher, str(folder), "--backend", "onnx", "--num-samples", "2",
-         "__name:=strnet_nb_under_test", "_image_topic:=/camera/image_raw"],
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-    )
-    received: dict[str, list] = {"waypoint": [], "actions": []}
-    try:
+    node_args = [str(folder), "--backend", "onnx", "--num-samples", "2", "__name:=strnet_nb_under_test",
+                 "_image_topic:=/camera/image_raw"]
+    with ros1_node(tmp_path, node_args) as node:
+        import rospy
+        from sensor_msgs.msg import Image
+        from std_msgs.msg import Float32MultiArray
+
+        received: dict[str, list] = {"waypoint": [], "actions": []}
         rospy.init_node("strnet_nb_camera_test", anonymous=True, disable_signals=True)
         camera = rospy.Publisher("/camera/image_raw", Image, queue_size=1)
         rospy.Subscriber("/waypoint", Float32MultiArray, lambda m: received["waypoint"].append(list(m.data)))
@@ -129,11 +109,3 @@ def test_ros1_node_runs_the_onnx_export_against_real_master(export, tmp_path):
         followed = [np.asarray(a[1:]).reshape(2, 8, 2)[0, 2] * 0.05 for a in received["actions"]]
         time.sleep(0.5)
         assert any(np.allclose(f, w, rtol=1e-5, atol=1e-7) for f in followed for w in received["waypoint"])
-    finally:
-        rospy.signal_shutdown("test finished")
-        for process in (node, master):
-            process.terminate()
-            try:
-                process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                process.kill()
