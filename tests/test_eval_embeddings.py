@@ -33,3 +33,31 @@ def test_tsne_plot(tmp_path):
     e = rng.standard_normal((40, 4))
     path = plot_tsne(tmp_path / "tsne.png", [("a", e, d, embedding_scores(e, d)), ("b", e, d, embedding_scores(e, d))])
     assert path.stat().st_size > 1000
+
+
+def test_embeddings_cli_scores_and_draws_trained_runs(tmp_path, capsys):
+    pytest.importorskip("sklearn")
+    import json
+
+    from helpers.training import tiny_config, write_tiny_dataset
+
+    from strnet.cli import main
+    from strnet.training.config import RunConfig
+    from strnet.training.trainer import train
+
+    data = write_tiny_dataset(tmp_path)
+    runs = []
+    for arch in ("nomad", "strnet"):
+        config = tiny_config(arch, data, max_steps=2, obs_encoder="convnet-small", trunk_norm="batch")
+        runs.append(str(train(RunConfig.from_mapping(config), run_dir=tmp_path / arch)))
+    out = tmp_path / "emb"
+    assert main(["embeddings", *runs, "--out", str(out), "--samples", "24"]) == 0
+    scores = json.loads((out / "scores.json").read_text())
+    assert sorted(scores) == sorted(runs)
+    for run in runs:
+        assert set(scores[run]) >= {"knn_r2", "pair_spearman"} and all(np.isfinite(v) for v in scores[run].values())
+    assert (out / "tsne.png").stat().st_size > 1000
+    assert "k-NN R^2" in capsys.readouterr().out
+
+    assert main(["embeddings", str(tmp_path / "emb"), "--out", str(tmp_path / "x")]) != 0  # no config.yaml
+    assert "no config.yaml" in capsys.readouterr().err

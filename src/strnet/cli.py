@@ -81,6 +81,7 @@ COMMAND_MODULES = [
     "strnet.deploy.commands",
     "strnet.quickstart",
     "strnet.evaluation.experiment",
+    "strnet.evaluation.embeddings",
 ]
 
 

@@ -12,11 +12,14 @@ STRNet's separated by distance. Here, for any set of policies on the same sample
   mean), and
   `pair_spearman`, the Spearman correlation between the Euclidean distance of two embeddings and the
   difference of their temporal distances, over sampled pairs;
-- `plot_tsne(...)`: the t-SNE maps side by side (scikit-learn: `pip install 'strnet[analysis]'`).
+- `plot_tsne(...)`: the t-SNE maps side by side (scikit-learn: `pip install 'strnet[analysis]'`);
+- `strnet embeddings RUN [RUN ...] --out DIR`: all of it for trained runs, each on the test split of the
+  data it was trained on (the first run's data unless `--data-from` names another run).
 """
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -128,3 +131,59 @@ def plot_tsne(path: str | Path, panels: Sequence[tuple[str, np.ndarray, np.ndarr
         fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
     return path
+
+
+def run_test_split(run: str | Path, cache_dir: str | Path | None = None):
+    """The test split of the first dataset a run folder was trained on, sampled as in training (its config.yaml)."""
+    from strnet.config import read_yaml
+    from strnet.data.config import SamplingConfig, datasets_from_training_config
+    from strnet.data.dataset import GNMDataset
+
+    config_file = Path(run) / "config.yaml"
+    if not config_file.is_file():
+        raise FileNotFoundError(f"{run}: no config.yaml (expected a run folder written by strnet train)")
+    config = read_yaml(config_file)
+    overrides = {} if cache_dir is None else {"cache_dir": str(cache_dir)}
+    sampling = SamplingConfig.from_training_config(config, **overrides)
+    dataset = datasets_from_training_config(config)[0]
+    if dataset.test is None:
+        raise ValueError(f"{config_file}: dataset {dataset.name!r} has no test split")
+    return GNMDataset(dataset, sampling, "test", dataset_index=0)
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "embeddings", help="t-SNE of trained policies' goal-conditioned embeddings, coloured by temporal distance",
+        description="Condition vectors encode(context, goal) of positive test samples for each run, scored by "
+                    "k-NN R^2 and pair Spearman against the temporal distance, and drawn as t-SNE maps side by side.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("runs", nargs="+", help="run folders of strnet train (each with its config.yaml)")
+    p.add_argument("--out", required=True, help="folder for tsne.png and scores.json")
+    p.add_argument("--data-from", default=None, help="the run whose test split every run is scored on (default: the first)")
+    p.add_argument("--samples", type=int, default=500, help="positive test samples per run")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_embeddings_command)
+
+
+def _embeddings_command(args) -> int:
+    import json
+
+    from strnet.loading import load_policy
+    from strnet.outputs import atomic_write_text
+
+    dataset = run_test_split(args.data_from or args.runs[0])
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    panels, scores = [], {}
+    for run in args.runs:
+        policy = load_policy(run)
+        embeddings, distances = collect_embeddings(policy, dataset, max_samples=args.samples, seed=args.seed)
+        scores[str(run)] = embedding_scores(embeddings, distances, seed=args.seed)
+        panels.append((Path(run).name, embeddings, distances, scores[str(run)]))
+        print(f"{run}: {len(distances)} samples, k-NN R^2 {scores[str(run)]['knn_r2']:.3f}, "
+              f"pair Spearman {scores[str(run)]['pair_spearman']:.3f}")
+    atomic_write_text(out / "scores.json", json.dumps(scores, indent=2) + "\n")
+    figure = plot_tsne(out / "tsne.png", panels, seed=args.seed)
+    print(f"wrote {figure} and {out / 'scores.json'}")
+    return 0

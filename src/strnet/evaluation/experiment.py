@@ -38,7 +38,7 @@ import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -268,32 +268,19 @@ def embedding_unit(data: Path, runs: dict[str, Path], scale: Scale) -> Callable[
     def run(stage: Path) -> None:
         import torch
 
-        from strnet.evaluation.embeddings import collect_embeddings, embedding_scores
+        from strnet.evaluation.embeddings import collect_embeddings, embedding_scores, run_test_split
         from strnet.loading import load_policy
 
         torch.set_num_threads(1)
         out = {}
         for name, path in runs.items():
             policy = load_policy(path)
-            dataset = _test_split(path, data)
+            dataset = run_test_split(path, cache_dir=data / "cache")
             embeddings, distances = collect_embeddings(policy, dataset, max_samples=scale.embedding_samples)
             np.savez(stage / f"{name}.npz", embeddings=embeddings, distances=distances)
             out[name] = embedding_scores(embeddings, distances)
         (stage / "scores.json").write_text(json.dumps(out, indent=2))
     return run
-
-
-def _test_split(run: Path, data: Path):
-    """The test split of the experiment's dataset, sampled as the run was trained (its config.yaml)."""
-    import yaml
-
-    from strnet.data.config import SamplingConfig, datasets_from_training_config
-    from strnet.data.dataset import GNMDataset
-
-    config = yaml.safe_load((run / "config.yaml").read_text())
-    sampling = SamplingConfig.from_training_config(config, cache_dir=str(data / "cache"))
-    dataset = datasets_from_training_config(config)[0]
-    return GNMDataset(dataset, sampling, "test", dataset_index=0)
 
 
 # ---------------------------------------------------------------------------------------------------
