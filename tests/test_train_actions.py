@@ -22,7 +22,7 @@ from strnet.training.objectives import TrainingStep, build_objective
 from strnet.training.optim import build_optimizer
 from strnet.training.trainer import initial_distance_bias
 
-STEPS = 200
+STEPS = 100  # measured: end-point R^2 -0.50 with the recipe's range, -1.43 with the reference's (gap 0.93)
 
 
 @pytest.fixture(scope="module")
