@@ -92,7 +92,6 @@ def test_ros1_node_against_real_master(tmp_path):
         from std_msgs.msg import Bool, Float32MultiArray
 
         received: dict[str, list] = {"waypoint": [], "twist": [], "actions": [], "reached": []}
-        rospy.init_node("strnet_camera_test", anonymous=True, disable_signals=True)
         camera = rospy.Publisher("/camera/image_raw", Image, queue_size=1)
         rospy.Subscriber("/waypoint", Float32MultiArray, lambda m: received["waypoint"].append(list(m.data)))
         rospy.Subscriber("/sampled_actions", Float32MultiArray, lambda m: received["actions"].append(list(m.data)))

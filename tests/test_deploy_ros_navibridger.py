@@ -88,7 +88,6 @@ def test_ros1_node_runs_the_onnx_export_against_real_master(export, tmp_path):
         from std_msgs.msg import Float32MultiArray
 
         received: dict[str, list] = {"waypoint": [], "actions": []}
-        rospy.init_node("strnet_nb_camera_test", anonymous=True, disable_signals=True)
         camera = rospy.Publisher("/camera/image_raw", Image, queue_size=1)
         rospy.Subscriber("/waypoint", Float32MultiArray, lambda m: received["waypoint"].append(list(m.data)))
         rospy.Subscriber("/sampled_actions", Float32MultiArray, lambda m: received["actions"].append(list(m.data)))

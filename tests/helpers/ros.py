@@ -6,6 +6,7 @@ The ROS 1 packages come from Debian (scripts/setup.sh installs them); the venv r
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import os
 import socket
@@ -44,13 +45,13 @@ def _stop(process: subprocess.Popen) -> None:
         process.kill()
 
 
-@contextlib.contextmanager
-def ros1_node(tmp_path: Path, node_args: list[str]) -> Iterator[subprocess.Popen]:
-    """Start a rosmaster on a free port and `strnet.deploy.ros1_node` with `node_args`; yield the node.
+_MASTER: dict[str, object] = {}
 
-    This process's environment points at the master and rospy is importable, so the test can
-    `rospy.init_node` and talk to the node. Both processes are stopped (and rospy shut down) at exit.
-    """
+
+def _master(tmp_path: Path) -> dict[str, str]:
+    """One rosmaster per test process (rospy can join one graph per process), this process joined to it."""
+    if _MASTER:
+        return _MASTER["env"]  # type: ignore[return-value]
     if DIST_PACKAGES not in sys.path:
         sys.path.append(DIST_PACKAGES)
     import rospy
@@ -66,12 +67,29 @@ def ros1_node(tmp_path: Path, node_args: list[str]) -> Iterator[subprocess.Popen
     except AssertionError:
         master.kill()
         raise
+    rospy.init_node("strnet_test_client", anonymous=True, disable_signals=True)
+
+    def stop() -> None:
+        rospy.signal_shutdown("tests finished")
+        _stop(master)
+
+    atexit.register(stop)
+    _MASTER.update(env=env, master=master)
+    return env
+
+
+@contextlib.contextmanager
+def ros1_node(tmp_path: Path, node_args: list[str]) -> Iterator[subprocess.Popen]:
+    """Start `strnet.deploy.ros1_node` with `node_args` against this process's rosmaster; yield the node.
+
+    The first call starts the master and joins this process to it (`rospy.init_node`), so the test can
+    publish and subscribe with rospy right away. The node is stopped at exit; the master at process exit.
+    """
+    env = _master(tmp_path)
     launcher = f"import sys; sys.path.append({DIST_PACKAGES!r}); from strnet.deploy.ros1_node import main; sys.exit(main())"
     node = subprocess.Popen([sys.executable, "-c", launcher, *node_args], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT)
     try:
         yield node
     finally:
-        rospy.signal_shutdown("test finished")
-        for process in (node, master):
-            _stop(process)
+        _stop(node)
