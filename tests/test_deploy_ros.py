@@ -20,7 +20,7 @@ from strnet.deploy.pd_controller import pd_command
 from strnet.deploy.robot_config import RobotConfig
 from strnet.deploy.ros_common import NavigationNodeCore, NodeParams, image_payload_to_rgb, rgb_to_image_payload, waypoint_data
 from helpers.deploy import frames, save_checkpoint, tiny_policy
-from helpers.ros import ros1_node
+from helpers.ros import publish_until, ros1_node
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # conftest.py: torch on one thread in this module
 
@@ -88,25 +88,14 @@ def test_ros1_node_against_real_master(tmp_path):
     with ros1_node(tmp_path, node_args) as node:
         import rospy
         from geometry_msgs.msg import Twist
-        from sensor_msgs.msg import Image
         from std_msgs.msg import Bool, Float32MultiArray
 
         received: dict[str, list] = {"waypoint": [], "twist": [], "actions": [], "reached": []}
-        camera = rospy.Publisher("/camera/image_raw", Image, queue_size=1)
         rospy.Subscriber("/waypoint", Float32MultiArray, lambda m: received["waypoint"].append(list(m.data)))
         rospy.Subscriber("/sampled_actions", Float32MultiArray, lambda m: received["actions"].append(list(m.data)))
         rospy.Subscriber("/topoplan/reached_goal", Bool, lambda m: received["reached"].append(m.data))
         rospy.Subscriber("/robot/navi", Twist, lambda m: received["twist"].append((m.linear.x, m.angular.z)))
-        deadline = time.time() + 120
-        images = frames(8, seed=3)
-        k = 0
-        while time.time() < deadline and not (received["waypoint"] and any(v != 0 or w != 0 for v, w in received["twist"])):
-            assert node.poll() is None, node.stdout.read().decode(errors="replace")
-            msg = Image(**rgb_to_image_payload(images[k % len(images)]))
-            msg.header.stamp = rospy.Time.now()
-            camera.publish(msg)
-            k += 1
-            time.sleep(0.1)
+        publish_until(node, "/camera/image_raw", frames(8, seed=3), lambda: bool(received["waypoint"] and any(v != 0 or w != 0 for v, w in received["twist"])))
         assert received["waypoint"], "no /waypoint message within 120 s"
         assert len(received["waypoint"][0]) == 2 and np.isfinite(received["waypoint"][0]).all()
         assert received["actions"] and len(received["actions"][0]) == 1 + 4 * 8 * 2

@@ -19,12 +19,12 @@ import strnet
 from strnet.deploy.backend import TorchBackend
 from strnet.deploy.navigator import Navigator
 from strnet.deploy.pd_controller import pd_command
-from strnet.deploy.ros_common import NavigationNodeCore, NodeParams, add_node_arguments, build_navigator, rgb_to_image_payload, waypoint_data
+from strnet.deploy.ros_common import NavigationNodeCore, NodeParams, add_node_arguments, build_navigator, waypoint_data
 from strnet.models import navibridger as nb
 
 from helpers.deploy import frames
 from test_deploy_onnx_navibridger import SMALL, TorchDraws, save_run
-from helpers.ros import ros1_node
+from helpers.ros import publish_until, ros1_node
 
 pytestmark = [pytest.mark.usefixtures("one_thread"), pytest.mark.slow]  # each needs an ONNX export (about 40 s here)
 
@@ -84,23 +84,12 @@ def test_ros1_node_runs_the_onnx_export_against_real_master(export, tmp_path):
                  "_image_topic:=/camera/image_raw"]
     with ros1_node(tmp_path, node_args) as node:
         import rospy
-        from sensor_msgs.msg import Image
         from std_msgs.msg import Float32MultiArray
 
         received: dict[str, list] = {"waypoint": [], "actions": []}
-        camera = rospy.Publisher("/camera/image_raw", Image, queue_size=1)
         rospy.Subscriber("/waypoint", Float32MultiArray, lambda m: received["waypoint"].append(list(m.data)))
         rospy.Subscriber("/sampled_actions", Float32MultiArray, lambda m: received["actions"].append(list(m.data)))
-        deadline = time.time() + 120
-        images = frames(6, seed=4)
-        k = 0
-        while time.time() < deadline and not (received["waypoint"] and received["actions"]):
-            assert node.poll() is None, node.stdout.read().decode(errors="replace")
-            msg = Image(**rgb_to_image_payload(images[k % len(images)]))
-            msg.header.stamp = rospy.Time.now()
-            camera.publish(msg)
-            k += 1
-            time.sleep(0.1)
+        publish_until(node, "/camera/image_raw", frames(6, seed=4), lambda: bool(received["waypoint"] and received["actions"]))
         assert received["waypoint"], "no /waypoint message within 120 s"
         assert received["actions"] and len(received["actions"][0]) == 1 + 2 * 8 * 2
         assert np.isfinite(received["actions"][0]).all() and np.isfinite(received["waypoint"][0]).all()

@@ -93,3 +93,25 @@ def ros1_node(tmp_path: Path, node_args: list[str]) -> Iterator[subprocess.Popen
         yield node
     finally:
         _stop(node)
+
+
+def publish_until(node: subprocess.Popen, topic: str, images, done, timeout: float = 120.0) -> None:
+    """Publish `images` (RGB arrays, in turn) as sensor_msgs/Image on `topic` at 10 Hz until `done()` or `timeout`.
+
+    Fails with the node's output if the node exits meanwhile.
+    """
+    import rospy
+    from sensor_msgs.msg import Image
+
+    from strnet.deploy.ros_common import rgb_to_image_payload
+
+    camera = rospy.Publisher(topic, Image, queue_size=1)
+    deadline = time.time() + timeout
+    k = 0
+    while time.time() < deadline and not done():
+        assert node.poll() is None, node.stdout.read().decode(errors="replace")
+        msg = Image(**rgb_to_image_payload(images[k % len(images)]))
+        msg.header.stamp = rospy.Time.now()
+        camera.publish(msg)
+        k += 1
+        time.sleep(0.1)
