@@ -309,8 +309,7 @@ def export_onnx(policy, out_dir: str | os.PathLike, optimize: bool = True) -> di
     out_dir.mkdir(parents=True, exist_ok=True)
     policy = copy.deepcopy(policy).cpu().eval()
     for trunk in policy.trunks():
-        if hasattr(trunk, "export_friendly"):  # EfficientNet's memory-efficient swish; other trunks export as they are
-            trunk.export_friendly()
+        trunk.export_friendly()
     modules = _graph_modules(policy)
     outputs = dict(GRAPH_OUTPUTS)
     inputs = example_inputs(policy)

@@ -44,6 +44,9 @@ class SmallConvTrunk(nn.Module):
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         return self.dropout(self.features(images).mean(dim=(2, 3)))
 
+    def export_friendly(self) -> None:
+        """Nothing to switch: every layer traces to ONNX as it is (the trunks' export interface)."""
+
 
 @TRUNKS.register("convnet-small")
 def _small_convnet(in_channels: int, group_norm: bool, dropout: bool) -> nn.Module:
