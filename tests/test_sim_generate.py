@@ -8,7 +8,7 @@ import yaml
 from PIL import Image
 
 from strnet.cli import main
-from strnet.sim.datagen import GenerateConfig
+from strnet.sim.datagen import GenerateConfig, split_by_scene
 from strnet.sim.topomap import read_topomap
 
 
@@ -20,6 +20,8 @@ def test_generate_writes_gnm_dataset(tmp_path):
     train = (out / "splits" / "simtest" / "train" / "traj_names.txt").read_text().split()
     test = (out / "splits" / "simtest" / "test" / "traj_names.txt").read_text().split()
     assert len(test) >= 1 and len(train) >= 1 and not set(train) & set(test)
+    scene = lambda name: name.rsplit("_", 1)[0]  # noqa: E731  <family>_<seed>_<route>
+    assert not {scene(n) for n in train} & {scene(n) for n in test}  # whole scenes are held out
     distances, intervals = 0.0, 0
     for name in train + test:
         folder = out / "simtest" / name
@@ -72,3 +74,14 @@ def test_generate_branches_share_start_and_differ_in_goal(tmp_path):
 def test_generate_rejects_more_branches_than_routes(tmp_path):
     with pytest.raises(ValueError, match="branches"):
         GenerateConfig(out=str(tmp_path), scenes=1, trajs_per_scene=2, branches=3)
+
+
+def test_split_by_scene_holds_out_whole_scenes():
+    results = [{"traj": f"indoor_{seed:06d}_{k}", "scene": f"indoor_{seed:06d}"} for seed in range(40) for k in range(1 + seed % 3)]
+    train, test = split_by_scene(results, 0.25, seed=0)
+    assert sorted(train + test) == sorted(r["traj"] for r in results)
+    scenes = lambda names: {n.rsplit("_", 1)[0] for n in names}  # noqa: E731
+    assert not scenes(train) & scenes(test)
+    assert abs(len(test) - 0.25 * len(results)) <= 2  # within one scene of the fraction
+    assert split_by_scene(results, 0.25, seed=0) == (train, test)  # seeded
+    assert split_by_scene(results, 0.0, seed=0) == (sorted(r["traj"] for r in results), [])

@@ -7,7 +7,7 @@ share one start pose and go to different goals, so that the same first observati
 different actions and only the goal tells them apart. Output layout:
 
     OUT/<name>/<traj>/0.jpg ... N-1.jpg, traj_data.pkl   {"position": (N, 2) m, "yaw": (N,) rad}
-    OUT/splits/<name>/{train,test}/traj_names.txt
+    OUT/splits/<name>/{train,test}/traj_names.txt   whole scenes held out for test (`split_by_scene`)
     OUT/data_config.yaml      <name>: {metric_waypoint_spacing: mean distance between consecutive frames}
     OUT/<name>/sim_dataset.yaml   how the data was made (families, seeds, robot, image size, counts)
 
@@ -132,7 +132,7 @@ def _run_scenes(config: GenerateConfig, scene_indices: list[int]) -> list[dict]:
                 pickle.dump({"position": poses[:, :2].astype(np.float64), "yaw": poses[:, 2].astype(np.float64)}, f)
             replace_dir(partial, root / traj)  # an earlier dataset's trajectory is replaced as a whole
             steps = np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1)
-            results.append({"traj": traj, "frames": len(frames), "distance_sum": float(steps.sum()),
+            results.append({"traj": traj, "scene": f"{family}_{seed:06d}", "frames": len(frames), "distance_sum": float(steps.sum()),
                             "intervals": len(steps), "outcome": outcome, "excursions": driver.excursions})
     return results
 
@@ -140,6 +140,25 @@ def _run_scenes(config: GenerateConfig, scene_indices: list[int]) -> list[dict]:
 def _worker(payload: tuple[GenerateConfig, list[int]]) -> list[dict]:
     config, indices = payload
     return _run_scenes(config, indices)
+
+
+def split_by_scene(results: list[dict], test_fraction: float, seed: int) -> tuple[list[str], list[str]]:
+    """Train and test trajectory names, holding out whole scenes: shuffled scenes go to the test split
+    until it has `test_fraction` of the trajectories (at least one scene when the fraction is above 0 and
+    there are two scenes or more), so that no test route shares a scene with a training route."""
+    scenes: dict[str, list[str]] = {}
+    for r in results:
+        scenes.setdefault(r["scene"], []).append(r["traj"])
+    order = [sorted(scenes)[i] for i in np.random.default_rng([seed, 5]).permutation(len(scenes))]
+    wanted = test_fraction * len(results)
+    test: list[str] = []
+    if test_fraction > 0 and len(order) >= 2:
+        for scene in order[:-1]:  # at least one scene stays in training
+            if test and len(test) + len(scenes[scene]) / 2 > wanted:
+                break
+            test.extend(scenes[scene])
+    held = set(test)
+    return sorted(r["traj"] for r in results if r["traj"] not in held), sorted(test)
 
 
 def generate_dataset(config: GenerateConfig, progress: bool = True) -> dict:
@@ -168,13 +187,7 @@ def generate_dataset(config: GenerateConfig, progress: bool = True) -> dict:
     results.sort(key=lambda r: r["traj"])
     spacing = sum(r["distance_sum"] for r in results) / max(sum(r["intervals"] for r in results), 1)
 
-    names = [r["traj"] for r in results]
-    order = np.random.default_rng([config.seed_start, 5]).permutation(len(names))
-    n_test = int(round(config.test_fraction * len(names)))
-    if config.test_fraction > 0 and len(names) >= 2:
-        n_test = max(n_test, 1)
-    test = sorted(names[i] for i in order[:n_test])
-    train = sorted(names[i] for i in order[n_test:])
+    train, test = split_by_scene(results, config.test_fraction, seed=config.seed_start)
     for split, items in (("train", train), ("test", test)):
         folder = out / "splits" / config.name / split
         folder.mkdir(parents=True, exist_ok=True)
