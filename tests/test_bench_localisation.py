@@ -17,6 +17,7 @@ from strnet.evaluation.report import comparison_markdown
 from strnet.evaluation.runner import run_episode
 from strnet.evaluation.tasks import build_task, make_episode
 from strnet.sim.env import NavSim, SimConfig
+from strnet.sim.expert import expert_waypoints
 
 
 @pytest.fixture(scope="module")
@@ -39,11 +40,19 @@ def test_oracle_agent_follows_the_true_closest_node(sim):
         def spy(frame, closest_node=None):
             decision = step(frame, closest_node=closest_node)
             given.append((closest_node, decision.closest_node, decision.subgoal))
+            followed.append(decision.waypoint)
             return decision
 
         agent.navigator.step = spy
 
-    agent.reset = reset
+    followed, poses = [], []
+    original_act = agent.act
+
+    def act(observation):
+        poses.append(np.array(observation["pose"]))
+        return original_act(observation)
+
+    agent.reset, agent.act = reset, act
     record = run_episode(sim, agent, episode)
     # The pose before each act is trajectory[i]; the oracle's node is the nearest one in the window.
     node, expected = 0, []
@@ -54,6 +63,13 @@ def test_oracle_agent_follows_the_true_closest_node(sim):
     assert all(closest == oracle and subgoal == min(oracle + 1, len(episode.nodes) - 1) for oracle, closest, subgoal in given)
     assert record["localisation"] == "oracle" and 0.0 <= record["learned_top1"] <= 1.0
     assert record["failure"] != "missed_goal"  # the oracle never declares arrival; the success radius does
+    # The actions against their labels: the expert's next positions from each pose, at the followed index.
+    labels = [expert_waypoints(episode.field, sim.config.robot, pose, 8)[2] for pose in poses]
+    wanted = np.array([np.arctan2(label[1], label[0]) for label in labels])
+    got = np.array([np.arctan2(w[1], w[0]) for w in followed])
+    error = np.degrees(np.abs(np.angle(np.exp(1j * (got - wanted)))))
+    assert record["label_bearing_error_deg"] == pytest.approx(error.mean(), abs=1e-9)
+    assert record["label_bearing_deg"] == pytest.approx(np.degrees(np.abs(wanted)).mean(), abs=1e-9)
 
 
 def test_learned_agent_records_its_mode(sim):
@@ -83,8 +99,9 @@ def test_bench_cli_oracle_end_to_end(tmp_path):
     assert summary["localisation"] == "oracle" and "oracle localisation" in summary["title"]
     row = summary["rows"][0]
     assert row["localisation"] == "oracle" and 0.0 <= row["learned_top1"] <= 1.0
+    assert row["label_bearing_error_deg"] == pytest.approx(records[0]["label_bearing_error_deg"])  # one episode
     markdown = (out / "summary.md").read_text()
-    assert "oracle localisation" in markdown and "Learned top-1 (%)" in markdown
+    assert "oracle localisation" in markdown and "Learned top-1 (%)" in markdown and "label bearing (deg)" in markdown
     assert "(oracle localisation)" in comparison_markdown({"strnet": summary["rows"]})
 
 

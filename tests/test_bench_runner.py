@@ -9,12 +9,13 @@ import pytest
 import torch
 
 from strnet.cli import main
-from strnet.evaluation.agents import ExpertAgent, RandomAgent, SubgoalNoise
+from strnet.evaluation.agents import AGENTS, ExpertAgent, LabelAgent, RandomAgent, SubgoalNoise
 import strnet
 from strnet.evaluation.policy_agent import NavigationConfig, PolicyAgent
 from strnet.evaluation.runner import run_episode
 from strnet.evaluation.tasks import TASKS, build_task, make_episode
 from strnet.sim.env import NavSim, SimConfig
+from strnet.sim.expert import expert_waypoints
 
 
 @pytest.fixture(scope="module")
@@ -31,6 +32,38 @@ def test_expert_succeeds(sim, task, env):
         assert record["collisions"] == 0
         assert spec.min_length <= record["shortest_path"] <= spec.max_length
         assert 0.0 < record["spl"] <= 1.0
+
+
+@pytest.mark.parametrize("env", ["indoor", "outdoor"])
+def test_label_agent_reaches_goals_through_the_deployment_loop(env):
+    """Perfect trajectory labels through waypoint 2 and the PD rule reach every goal: the control loop
+    itself does not cap a learned policy's success."""
+    sim = NavSim(SimConfig(image_size=(32, 32)), render=False)
+    spec = build_task("basic", env)
+    agent = AGENTS.build("labels")
+    assert isinstance(agent, LabelAgent) and agent.privileged and not agent.needs_images
+    for index in range(3):
+        record = run_episode(sim, agent, make_episode(spec, index, sim.config))
+        assert record["success"], record["failure"]
+
+
+def test_expert_waypoints_follow_the_plan(sim):
+    episode = make_episode(build_task("basic", "indoor"), 0, sim.config)
+    robot = sim.config.robot
+    waypoints = expert_waypoints(episode.field, robot, episode.start, 8)
+    assert waypoints.shape == (8, 2)
+    steps = np.linalg.norm(np.diff(np.vstack([[0.0, 0.0], waypoints]), axis=0), axis=1)
+    assert np.all(steps <= robot.max_v * robot.dt + 1e-9)  # one control step each, at most max_v
+    assert np.linalg.norm(waypoints[-1]) > 0.5 * robot.max_v * robot.dt * 8  # it moves along the route
+    # In the world frame the points stay near the planned path (within the pure-pursuit corner cut).
+    yaw = episode.start[2]
+    world = episode.start[:2] + waypoints @ np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])
+    path = episode.field.path(episode.start[:2])
+    path = np.concatenate([np.linspace(a, b, 20, endpoint=False) for a, b in zip(path[:-1], path[1:])])  # dense
+    gaps = np.linalg.norm(world[:, None] - path[None], axis=2).min(axis=1)
+    assert gaps.max() < 0.15, gaps
+    with pytest.raises(ValueError, match="waypoint_index=8"):
+        LabelAgent(waypoint_index=8)
 
 
 @pytest.mark.slow

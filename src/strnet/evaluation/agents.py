@@ -5,6 +5,11 @@ step. `observation["rgb"]` is the camera frame (H, W, 3) uint8; privileged agent
 also get `observation["pose"]` (x, y, yaw) and the episode's scene through `info.episode`. An agent
 that believes it has arrived sets `done = True` (a false arrival is a "missed goal" failure).
 Agents register in `AGENTS` by name; the learned-policy adapter lives in `policy_agent.py`.
+
+`labels` is a diagnostic: a policy that predicts its training labels exactly (the noise-free expert's
+next positions from wherever the robot is, `strnet.sim.expert.expert_waypoints`), driven through the
+deployment's own waypoint choice and PD rule. It shows what the control loop allows with perfect
+predictions, so that a learned policy's failures can be put on its predictions or on the loop.
 """
 
 from __future__ import annotations
@@ -125,6 +130,36 @@ class ExpertAgent(Agent):
             self.subgoal = subgoal
             self.follower = self._pursuit_cls(self._field(subgoal).path(pose[:2]), self.robot)
         return self.follower.command(pose)
+
+
+@AGENTS.register("labels")
+class LabelAgent(Agent):
+    """Privileged: follows waypoint `waypoint_index` of the expert's next `len_traj_pred` positions
+    (the trajectory label of a demonstration through the current pose) with the reference PD rule, as
+    the deployment Navigator follows a sampled trajectory. The waypoints stay in metres, i.e. the data's
+    waypoint spacing is taken to be max_v / frame_rate, the length the Navigator scales by."""
+
+    privileged = True
+    needs_images = False
+
+    def __init__(self, waypoint_index: int = 2, len_traj_pred: int = 8) -> None:
+        super().__init__()
+        if not 0 <= waypoint_index < len_traj_pred:
+            raise ValueError(f"LabelAgent: waypoint_index={waypoint_index} must lie in [0, len_traj_pred={len_traj_pred})")
+        self.waypoint_index, self.len_traj_pred = waypoint_index, len_traj_pred
+
+    def reset(self, info: EpisodeInfo) -> None:
+        super().reset(info)
+        if info.episode is None:
+            raise ValueError("LabelAgent is privileged: EpisodeInfo.episode must carry the scene")
+        self.field, self.robot = info.episode.field, info.robot
+
+    def act(self, observation: dict[str, Any]) -> tuple[float, float]:
+        from strnet.deploy.pd_controller import pd_command
+        from strnet.sim.expert import expert_waypoints
+
+        waypoints = expert_waypoints(self.field, self.robot, observation["pose"], self.len_traj_pred)
+        return pd_command(waypoints[self.waypoint_index], self.robot.max_v, self.robot.max_w, self.robot.dt)
 
 
 @AGENTS.register("random")

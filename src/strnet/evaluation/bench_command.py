@@ -17,7 +17,9 @@ from strnet.evaluation.policy_agent import LOCALISATION_MODES
 def register(subparsers) -> None:
     p = subparsers.add_parser("bench", help="closed-loop MiniWorld benchmark (SR, collisions, path length, SPL)",
                               formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--policy", required=True, help="checkpoint file/folder, or 'expert' / 'random'")
+    p.add_argument("--policy", required=True,
+                   help="checkpoint file/folder, or 'expert' / 'random' / 'labels' (the expert's trajectory labels "
+                        "followed through the deployment's waypoint choice and PD rule)")
     p.add_argument("--arch", default=None, help="architecture of a reference checkpoint (strnet, nomad, vint)")
     p.add_argument("--task", nargs="+", default=["basic"], help="tasks: basic adaptation long_range noisy_subgoal, or 'all'")
     p.add_argument("--env", nargs="+", default=["indoor", "outdoor"], choices=["indoor", "outdoor"])

@@ -15,7 +15,11 @@ Localisation (`NavigationConfig.localisation`, `strnet bench --localisation`):
   expert localises), the subgoal is the next node, and the agent never declares arrival (the
   runner's success radius ends the episode), so only the actions towards each subgoal are learned.
   Each episode record also gets `learned_top1`: the fraction of steps at which the distance head's
-  arg-min over the window picked that true node.
+  arg-min over the window picked that true node, and two measures of the actions against their labels
+  (the expert's next positions from the same pose, `strnet.sim.expert.expert_waypoints`, as the
+  `labels` agent follows them): `label_bearing_error_deg`, the mean absolute difference between the
+  bearings of the followed waypoint and of the label's, and `label_bearing_deg`, the label's mean
+  absolute bearing, which is the error of a policy that always drives straight ahead.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ import numpy as np
 from strnet.deploy.navigator import NavigatorConfig
 from strnet.evaluation.agents import Agent, EpisodeInfo, SubgoalNoise
 from strnet.evaluation.localisation import nearest_node
+from strnet.geometry import wrap_angle
 
 LOCALISATION_MODES = ("learned", "oracle")
 
@@ -79,6 +84,8 @@ class PolicyAgent(Agent):
         self.node_positions = np.asarray(info.node_poses, dtype=float)[:, :2]
         self.true_node = 0
         self.learned_hits = self.localised_steps = 0
+        self.field = info.episode.field if self.privileged else None
+        self.bearing_error = self.label_bearing = 0.0
 
     def act(self, observation: dict[str, Any]) -> tuple[float, float]:
         from strnet.deploy.pd_controller import pd_command
@@ -91,12 +98,25 @@ class PolicyAgent(Agent):
         if oracle:
             self.localised_steps += 1
             self.learned_hits += int(decision.window[0] + int(np.argmin(decision.distances)) == self.true_node)
+            self._compare_with_label(observation["pose"], decision.waypoint)
         elif decision.reached:
             self.done = True
         robot = self.robot_config
         return pd_command(decision.waypoint, robot.max_v, robot.max_w, robot.dt)
 
+    def _compare_with_label(self, pose, waypoint: np.ndarray) -> None:
+        from strnet.sim.expert import expert_waypoints
+
+        label = expert_waypoints(self.field, self.robot_config, pose, self.backend.len_traj_pred)[self.navigation.waypoint_index]
+        followed, wanted = np.arctan2(waypoint[1], waypoint[0]), np.arctan2(label[1], label[0])
+        self.bearing_error += float(np.degrees(abs(wrap_angle(followed - wanted))))
+        self.label_bearing += float(np.degrees(abs(wanted)))
+
     def episode_extras(self) -> dict[str, Any]:
         if not self.privileged:
             return {}
-        return {"learned_top1": self.learned_hits / self.localised_steps if self.localised_steps else float("nan")}
+        steps = self.localised_steps
+        nan = float("nan")
+        return {"learned_top1": self.learned_hits / steps if steps else nan,
+                "label_bearing_error_deg": self.bearing_error / steps if steps else nan,
+                "label_bearing_deg": self.label_bearing / steps if steps else nan}

@@ -4,7 +4,9 @@ The table reports, per task and environment, success rate (SR, %), collisions pe
 length (m, mean +- std over successful episodes) and SPL, as the paper's closed-loop tables do;
 `comparison_markdown` puts several policies side by side (one row per policy). Rows carry the agent's
 localisation mode ("learned", "oracle", or None for agents that do not localise on the map) and, in
-oracle mode, `learned_top1`: how often the distance head would have picked the true node.
+oracle mode, `learned_top1` (how often the distance head would have picked the true node) and the
+followed waypoints' bearing error against their labels beside the labels' own bearing (what driving
+straight ahead would miss by; `strnet.evaluation.policy_agent`).
 """
 
 from __future__ import annotations
@@ -16,6 +18,9 @@ from typing import Any, Sequence
 
 from strnet.evaluation.metrics import summarize
 
+# Per-step figures of oracle-localisation episodes, averaged over every step of a task/environment.
+ORACLE_FIGURES = ("learned_top1", "label_bearing_error_deg", "label_bearing_deg")
+
 
 def summary_table(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """One summary row per (task, env), in first-seen order, plus speed figures."""
@@ -26,8 +31,9 @@ def summary_table(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     for (task, env), group in groups.items():
         row = {"task": task, "env": env, **summarize(group), "localisation": group[0].get("localisation")}
         steps = sum(r["steps"] for r in group)
-        if any("learned_top1" in r for r in group):
-            row["learned_top1"] = float(sum(r["learned_top1"] * r["steps"] for r in group) / max(steps, 1))  # over all steps
+        for key in ORACLE_FIGURES:
+            if any(key in r for r in group):
+                row[key] = float(sum(r[key] * r["steps"] for r in group if key in r) / max(steps, 1))  # over all steps
         agent_s = sum(r["agent_time_s"] for r in group)
         sim_s = sum(r["sim_time_s"] for r in group)
         row["steps"] = steps
@@ -42,12 +48,15 @@ def _fmt(value: float, spec: str) -> str:
 
 
 def summary_markdown(rows: Sequence[dict[str, Any]], title: str = "") -> str:
-    """The table; with oracle localisation a last column gives the distance head's top-1 over the steps."""
+    """The table; with oracle localisation the last columns give the distance head's top-1 over the steps
+    and the followed waypoints' bearing error against their labels, beside the labels' mean bearing."""
     lines = [f"### {title}", ""] if title else []
     top1 = any("learned_top1" in r for r in rows)
+    bearing = any("label_bearing_error_deg" in r for r in rows)
     lines += [
-        "| Task | Env | Episodes | SR (%) | Collisions | Path length (m) | SPL | Control steps/s |" + (" Learned top-1 (%) |" if top1 else ""),
-        "|---|---|---:|---:|---:|---:|---:|---:|" + ("---:|" if top1 else ""),
+        "| Task | Env | Episodes | SR (%) | Collisions | Path length (m) | SPL | Control steps/s |"
+        + (" Learned top-1 (%) |" if top1 else "") + (" Bearing error / label bearing (deg) |" if bearing else ""),
+        "|---|---|---:|---:|---:|---:|---:|---:|" + ("---:|" if top1 else "") + ("---:|" if bearing else ""),
     ]
     for r in rows:
         pl = "-" if math.isnan(r["path_length_mean"]) else f"{r['path_length_mean']:.2f} ± {r['path_length_std']:.2f}"
@@ -55,6 +64,7 @@ def summary_markdown(rows: Sequence[dict[str, Any]], title: str = "") -> str:
             f"| {r['task']} | {r['env']} | {r['episodes']} | {100 * r['success_rate']:.0f} | {_fmt(r['collisions'], '.2f')} | "
             f"{pl} | {_fmt(r['spl'], '.2f')} | {_fmt(r['control_steps_per_s'], '.0f')} |"
             + (f" {_fmt(100 * r['learned_top1'] if 'learned_top1' in r else None, '.0f')} |" if top1 else "")
+            + (f" {_fmt(r.get('label_bearing_error_deg'), '.1f')} / {_fmt(r.get('label_bearing_deg'), '.1f')} |" if bearing else "")
         )
     return "\n".join(lines) + "\n"
 

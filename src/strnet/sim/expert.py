@@ -164,3 +164,18 @@ def path_heading(path: np.ndarray, at_end: bool) -> float:
         return 0.0
     d = path[-1] - path[-2] if at_end else path[1] - path[0]
     return float(wrap_angle(np.arctan2(d[1], d[0])))
+
+
+def expert_waypoints(field: CostToGo, robot: RobotConfig, pose: np.ndarray, count: int) -> np.ndarray:
+    """(count, 2) metres in the robot frame: where the noise-free expert, planning afresh from `pose`,
+    would be after 1 .. count control steps (collisions ignored). This is the action label a
+    demonstration through `pose` would carry (before division by the data's waypoint spacing)."""
+    pose = np.asarray(pose, dtype=float)
+    driver = ExpertDriver(field, robot)
+    driver.plan(pose)
+    current, points = pose.copy(), []
+    for _ in range(count):
+        v, w = driver.command(current)
+        current = integrate_unicycle(current, v, w, robot.dt)
+        points.append(current[:2].copy())
+    return to_robot_frame(np.array(points), pose)
