@@ -78,3 +78,36 @@ def test_flip_prob_out_of_range_names_the_key(dataset):
         RunConfig.from_mapping(tiny_config("nomad", dataset, flip_prob=1.5))
     with pytest.raises(ValueError, match="noise_draws"):
         RunConfig.from_mapping(tiny_config("nomad", dataset, noise_draws=0))
+
+
+def test_aux_action_weight_adds_a_probe_regression_of_x0(dataset):
+    """`aux_action_weight: w` adds w x the masked MSE of a training-only head's x0 from the condition."""
+    base = RunConfig.from_mapping(tiny_config("nomad", dataset, alpha=0.25, noise_draws=2))
+    config = RunConfig.from_mapping(tiny_config("nomad", dataset, alpha=0.25, noise_draws=2, aux_action_weight=0.5))
+    plain, objective = build_objective(base), build_objective(config)
+    assert plain.aux is None and objective.aux is not None
+    torch.manual_seed(0)
+    policy = build_policy_from_config(config.policy).eval()
+    data = build_datasets(config.datasets, config.sampling, "train")
+    batch = {k: torch.stack([data[i][k] for i in range(4)]) for k in ("obs_image", "goal_image", "actions", "distance", "action_mask")}
+    draws = objective.draw(torch.Generator().manual_seed(0), 4)
+    means = {k: v.mean() for k, v in objective.weights(batch, draws).items()}
+    with torch.no_grad():
+        out, reference = objective(policy, batch, draws, means), plain(policy, batch, draws, means)
+        cond = policy.encode(batch["obs_image"], batch["goal_image"], draws["goal_mask"])
+        from strnet.models import diffusion
+
+        x0 = diffusion.normalize_deltas(diffusion.waypoints_to_deltas(batch["actions"][..., :2].float()), policy.action_min, policy.action_max)
+        per_sample = ((objective.aux(cond) - x0) ** 2).mean(dim=(1, 2))
+        mask = batch["action_mask"].float()
+        expected = (per_sample * mask).mean() / (mask.mean() + 1e-2)
+    assert torch.allclose(out["aux_loss"], expected, atol=1e-6)
+    assert torch.allclose(out["loss"], reference["loss"] + 0.5 * expected, atol=1e-6)
+    assert "aux_loss" not in reference
+
+
+def test_aux_action_weight_is_for_diffusion_policies(dataset):
+    with pytest.raises(ValueError, match="aux_action_weight=0.5 applies to diffusion policies"):
+        build_objective(RunConfig.from_mapping(tiny_config("vint", dataset, aux_action_weight=0.5)))
+    with pytest.raises(ValueError, match="aux_action_weight"):
+        RunConfig.from_mapping(tiny_config("nomad", dataset, aux_action_weight=-1))

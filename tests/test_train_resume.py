@@ -2,7 +2,7 @@
 
 The run crosses an epoch boundary and resumes mid-epoch with dropout on, so the checkpoint must
 carry the sampler position, the per-sample draw generator, the global RNG (dropout), the optimiser,
-the schedule and the EMA.
+the schedule, the EMA and the objective's own module (the action probe of `aux_action_weight`).
 """
 
 from __future__ import annotations
@@ -22,7 +22,8 @@ def test_resume_is_exact(tmp_path):
     data = write_tiny_dataset(tmp_path, num_trajectories=5, length=16, train_frac=0.6)
     steps = 8
     config = write_yaml(tmp_path / "nomad.yaml", tiny_config(
-        "nomad", data, max_steps=steps, checkpoint_every=4, keep_checkpoints=3, image_log_freq=4, num_images_log=2))
+        "nomad", data, max_steps=steps, checkpoint_every=4, keep_checkpoints=3, image_log_freq=4, num_images_log=2,
+        aux_action_weight=0.5))
     # Every run is a fresh `strnet train` process: CPU float results depend on the thread setup
     # (denormal flushing is per thread), which is the same for processes started the same way.
     straight, resumed = tmp_path / "straight", tmp_path / "resumed"
@@ -34,6 +35,9 @@ def test_resume_is_exact(tmp_path):
     # Weights, draw generator and the logged losses agree step by step; the resumed log has no duplicate rows.
     a, b = assert_resumed_equals_straight(straight, resumed, steps)
     assert a["state"]["ema_updates"] == b["state"]["ema_updates"] == steps
+    for key, value in a["state"]["aux"].items():  # the probe is run state, not part of the policy
+        assert b["state"]["aux"][key].equal(value), key
+    assert not any("aux" in key or "probe" in key for key in a["model"])
     assert (resumed / "images" / f"train_{ckpt.checkpoint_name(8)}.png").is_file()
 
 

@@ -5,7 +5,12 @@ Diffusion policies (STRNet, NoMaD; docs/design.md, "Training recipe"):
     x0 = normalise(deltas(actions)); x_t = add_noise(x0, eps, t) with t ~ U{0..T-1}, eps ~ N(0, I)
     diffusion = mean_i(||eps_hat_i - eps_i||^2 / (L*2) * action_mask_i) / (mean(action_mask) + 1e-2)
     distance  = mean_i((d_hat_i - d_i)^2 * (1 - goal_mask_i)) / (mean(1 - goal_mask) + 1e-2)
-    loss = alpha * distance + (1 - alpha) * diffusion
+    loss = alpha * distance + (1 - alpha) * diffusion [+ aux_action_weight * aux]
+  `aux_action_weight` > 0 (off by default; strnet's, not the reference's) adds a direct regression of
+  x0 from the condition by a small training-only head (`ActionProbe`, not part of the policy):
+    aux = mean_i(||probe(cond_i) - x0_i||^2 / (L*2) * action_mask_i) / (mean(action_mask) + 1e-2)
+  The denoiser sees the condition's effect on x0 through unit-variance noise; the probe gives the
+  encoder the goal-to-action signal directly (docs/design.md, "What still fails").
   Deviation from the reference: its distance term scales the *batch-mean* MSE by the unmasked
   fraction, so goal-masked samples (for which the distance is meaningless) still train the distance
   head. We mask per sample, with the same reduction as the action term.
@@ -70,14 +75,30 @@ class Objective(ABC):
         """-> {"loss": this rank's share of the global loss, other terms (detached)}."""
 
 
+class ActionProbe(nn.Module):
+    """Training-only head: condition vector (B, D) -> normalised action deltas (B, L, 2)."""
+
+    def __init__(self, cond_dim: int, len_traj_pred: int, hidden: int = 256) -> None:
+        super().__init__()
+        self.len_traj_pred = len_traj_pred
+        self.network = nn.Sequential(nn.Linear(cond_dim, hidden), nn.SiLU(), nn.Linear(hidden, len_traj_pred * 2))
+
+    def forward(self, cond: torch.Tensor) -> torch.Tensor:
+        return self.network(cond).reshape(-1, self.len_traj_pred, 2)
+
+
 class DiffusionObjective(Objective):
     def __init__(self, alpha: float, goal_mask_prob: float, num_train_timesteps: int, len_traj_pred: int,
-                 noise_draws: int = 1) -> None:
+                 noise_draws: int = 1, aux_action_weight: float = 0.0, cond_dim: int | None = None) -> None:
         self.alpha = alpha
         self.goal_mask_prob = goal_mask_prob
         self.num_train_timesteps = num_train_timesteps
         self.len_traj_pred = len_traj_pred
         self.noise_draws = noise_draws
+        self.aux_action_weight = aux_action_weight
+        if aux_action_weight > 0 and cond_dim is None:
+            raise ValueError("DiffusionObjective: aux_action_weight > 0 needs the condition's size (cond_dim)")
+        self.aux = ActionProbe(cond_dim, len_traj_pred) if aux_action_weight > 0 else None
 
     def draw(self, generator: torch.Generator, batch_size: int) -> dict[str, torch.Tensor]:
         draws = (self.noise_draws,) if self.noise_draws > 1 else ()
@@ -109,8 +130,15 @@ class DiffusionObjective(Objective):
         distance_error = (policy.predict_distance(cond).float().squeeze(-1) - batch["distance"].float()) ** 2
         distance_loss = masked_mean(distance_error, 1.0 - draws["goal_mask"], weight_means["distance"])
         loss = self.alpha * distance_loss + (1.0 - self.alpha) * diffusion_loss
-        return {"loss": loss, "diffusion_loss": diffusion_loss.detach(), "dist_loss": distance_loss.detach(),
-                "cond_spread": condition_spread(cond.detach())}
+        out = {"diffusion_loss": diffusion_loss.detach(), "dist_loss": distance_loss.detach(),
+               "cond_spread": condition_spread(cond.detach())}
+        if self.aux is not None:
+            first = clean[:: self.noise_draws] if self.noise_draws > 1 else clean  # one copy per sample
+            aux_error = F.mse_loss(self.aux(cond).float(), first, reduction="none").mean(dim=(1, 2))
+            aux_loss = masked_mean(aux_error, batch["action_mask"].float(), weight_means["action"])
+            loss = loss + self.aux_action_weight * aux_loss
+            out["aux_loss"] = aux_loss.detach()
+        return {"loss": loss, **out}
 
 
 class RegressionObjective(Objective):
@@ -256,6 +284,8 @@ def _diffusion(config: Any) -> DiffusionObjective:
         num_train_timesteps=config.policy.num_diffusion_iters,
         len_traj_pred=config.policy.len_traj_pred,
         noise_draws=config.train.noise_draws,
+        aux_action_weight=config.train.aux_action_weight,
+        cond_dim=config.policy.encoding_size,
     )
 
 
@@ -268,7 +298,11 @@ OBJECTIVES.register("cvae_prior")(lambda config: CVAEPriorObjective(config.polic
 
 def build_objective(config: Any) -> Objective:
     """The objective a `RunConfig`'s policy declares (`config.policy.capabilities.objective`)."""
-    return OBJECTIVES.build(config.policy.capabilities.objective, config)
+    objective = config.policy.capabilities.objective
+    if config.train.aux_action_weight > 0 and objective != "diffusion":
+        raise ValueError(f"aux_action_weight={config.train.aux_action_weight} applies to diffusion policies (STRNet, NoMaD); "
+                         f"this policy trains with the {objective!r} objective")
+    return OBJECTIVES.build(objective, config)
 
 
 class TrainingStep(nn.Module):
@@ -278,6 +312,8 @@ class TrainingStep(nn.Module):
         super().__init__()
         self.policy = policy
         self.objective = objective
+        # An objective's own trained module (the action probe), registered so that DDP syncs its gradients.
+        self.aux = getattr(objective, "aux", None)
 
     def forward(self, batch: dict[str, torch.Tensor], draws: dict[str, torch.Tensor],
                 weight_means: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:

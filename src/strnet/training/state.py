@@ -36,6 +36,7 @@ class TrainState:
     batch_size: int  # global batch size
     steps_per_epoch: int
     seed: int
+    aux: nn.Module | None = None  # the objective's training-only module (the action probe), saved with the run state
 
     def save(self, run_dir: Path, step: int, ctx, config, keep: int) -> None:
         """Write checkpoint `step` (a collective: every rank calls it; rank 0 writes)."""
@@ -50,6 +51,8 @@ class TrainState:
                 "ema_updates": self.ema.num_updates if self.ema is not None else 0,
                 "draw_generator": self.draw_generator.get_state(), "rng": rng_states,
             }
+            if self.aux is not None:
+                state["aux"] = self.aux.state_dict()
             ckpt.save_checkpoint(
                 run_dir, step, self.policy.state_dict(), self.ema.state_dict() if self.ema is not None else None, state,
                 config.to_yaml(), self.policy.config.to_dict(), keep=keep,
@@ -68,6 +71,11 @@ class TrainState:
                 "an exact resume needs the same data and batch size"
             )
         self.policy.load_state_dict(saved["model"])
+        if self.aux is not None:
+            if "aux" not in state:
+                raise ValueError(f"{saved['folder']}: written without aux_action_weight, which this run sets; "
+                                 "an exact resume needs the same objective")
+            self.aux.load_state_dict(state["aux"])
         if self.ema is not None:
             self.ema.load_state_dict(saved["ema"] if saved["ema"] is not None else saved["model"], state["ema_updates"])
         self.optimizer.load_state_dict(state["optimizer"])

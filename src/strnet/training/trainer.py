@@ -345,6 +345,8 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
     say(f"training step: {fast.describe()}")
     objective = build_objective(config)
     step_module = TrainingStep(policy, objective)
+    if step_module.aux is not None:
+        step_module.aux.to(device)
     if ctx.enabled:
         # Wrapping broadcasts rank 0's initial weights, so the EMA below starts from them on every rank.
         model = nn.parallel.DistributedDataParallel(step_module, device_ids=[ctx.local_rank] if device.type == "cuda" else None)
@@ -352,11 +354,12 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
         model = step_module
     ema = EMA(policy, tc.ema_power, tc.ema_max_decay) if tc.ema else None
     eval_policy = eval_copy(policy) if ctx.is_main else None
-    optimizer = build_optimizer(policy, tc)
+    optimizer = build_optimizer(step_module, tc)  # the policy's parameters, then the objective's own (if any)
     scheduler = build_scheduler(optimizer, tc, steps_per_epoch, total_steps)
     scaler = torch.amp.GradScaler("cuda", enabled=dtype == torch.float16)
     state = TrainState(policy, ema, optimizer, scheduler, scaler, torch.Generator().manual_seed(tc.seed),
-                       dataset_size=len(train_set), batch_size=tc.batch_size, steps_per_epoch=steps_per_epoch, seed=tc.seed)
+                       dataset_size=len(train_set), batch_size=tc.batch_size, steps_per_epoch=steps_per_epoch, seed=tc.seed,
+                       aux=step_module.aux)
 
     # ---- resume
     step = state.restore(run_dir, ctx, say) if resume else 0
