@@ -149,7 +149,8 @@ def split_by_scene(results: list[dict], test_fraction: float, seed: int) -> tupl
     scenes: dict[str, list[str]] = {}
     for r in results:
         scenes.setdefault(r["scene"], []).append(r["traj"])
-    order = [sorted(scenes)[i] for i in np.random.default_rng([seed, 5]).permutation(len(scenes))]
+    names = sorted(scenes)
+    order = [names[i] for i in np.random.default_rng([seed, 5]).permutation(len(names))]
     wanted = test_fraction * len(results)
     test: list[str] = []
     if test_fraction > 0 and len(order) >= 2:
