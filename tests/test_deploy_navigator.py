@@ -152,3 +152,19 @@ def test_a_known_closest_node_replaces_the_learned_localisation():
     navigator.reset(_level(3))  # an image goal has no nodes
     with pytest.raises(ValueError, match="topomap"):
         navigator.step(_level(3), closest_node=0)
+
+
+def test_sample_choice_follows_sample_zero_or_the_samples_mean():
+    topomap = Topomap.from_frames(frames(5, seed=2))
+    runs = {}
+    for choice in ("first", "mean"):
+        navigator = Navigator(TorchBackend(tiny_policy("strnet")), NavigatorConfig(radius=1, sample_choice=choice), seed=7)
+        navigator.reset(topomap, start_node=1)
+        runs[choice] = [navigator.step(frame) for frame in frames(4, seed=1)][-1]
+    first, mean = runs["first"], runs["mean"]
+    np.testing.assert_array_equal(first.trajectories, mean.trajectories)  # the same draws, another choice
+    np.testing.assert_array_equal(first.waypoint, first.trajectories[0, 2])
+    np.testing.assert_allclose(mean.waypoint, first.trajectories[:, 2].mean(axis=0), rtol=1e-6)
+    assert not np.allclose(mean.waypoint, first.waypoint)  # eight distinct samples
+    with pytest.raises(ValueError, match="sample_choice='median' is not one of"):
+        NavigatorConfig(sample_choice="median")

@@ -18,6 +18,9 @@ Reference semantics (visualnav-transformer `deployment/src/navigate.py`, `explor
   an all-zero goal image in place of the reference's random one (it is masked out either way).
 - `num_samples` trajectories are sampled from the subgoal's condition; waypoint `waypoint_index` of
   sample 0 is followed; waypoints are scaled from normalised units to metres by max_v / frame_rate.
+  `sample_choice="mean"` (our option; the reference follows sample 0) follows the waypoint of the
+  samples' mean instead: one sample is a draw from the policy's whole conditional distribution, so
+  when that distribution is broad the robot's heading jitters by its full width from step to step.
 - the reference waits until the context holds c + 1 frames; `pad_context=True` instead repeats the
   first frame, so that a decision comes back from the first step (what the NavDP harness expects).
 
@@ -49,6 +52,7 @@ from strnet.deploy.observation import CROPS, prepare_frame
 from strnet.deploy.robot_config import RobotConfig
 
 MODES = ("cached", "uncached", "reference")
+SAMPLE_CHOICES = ("first", "mean")
 
 
 @dataclass
@@ -60,6 +64,7 @@ class NavigatorConfig:
     goal_threshold: float | None = None  # image-goal stop distance; None means close_threshold
     waypoint_index: int = 2
     num_samples: int = 8
+    sample_choice: str = "first"  # SAMPLE_CHOICES: sample 0 as the reference, or the samples' mean
     pad_context: bool = False
     mode: str = "cached"
     crop: str = "4:3"  # observation.CROPS: "4:3" as in training, "none" as the reference deploys
@@ -76,6 +81,8 @@ class NavigatorConfig:
             raise ValueError(f"NavigatorConfig: num_samples={self.num_samples!r} must be an integer >= 1")
         if not isinstance(self.waypoint_index, int) or self.waypoint_index < 0:
             raise ValueError(f"NavigatorConfig: waypoint_index={self.waypoint_index!r} must be an integer >= 0")
+        if self.sample_choice not in SAMPLE_CHOICES:
+            raise ValueError(f"NavigatorConfig: sample_choice={self.sample_choice!r} is not one of {SAMPLE_CHOICES}")
         if self.mode not in MODES:
             raise ValueError(f"NavigatorConfig: mode={self.mode!r} is not one of {MODES}")
         if self.crop not in CROPS:
@@ -99,7 +106,7 @@ class Decision:
     ready: bool
     task: str  # "topomap", "image_goal" or "explore"
     waypoint: np.ndarray | None = None  # (2,)
-    trajectories: np.ndarray | None = None  # (num_samples, L, 2); sample 0 is followed
+    trajectories: np.ndarray | None = None  # (num_samples, L, 2); sample 0 (or their mean) is followed
     distances: np.ndarray | None = None  # (K,) predicted temporal distances over the window
     window: tuple[int, int] | None = None  # first and last node of the window, inclusive
     closest_node: int | None = None
@@ -234,11 +241,12 @@ class Navigator:
         samples = sample(cond[subgoal_index : subgoal_index + 1], config.num_samples, self.generator, **frames)
         self.last_timings = {"localise": localised - started, "sample": time.perf_counter() - localised}
         trajectories = samples * config.robot.metres_per_unit
+        followed = trajectories[0] if config.sample_choice == "first" else trajectories.mean(axis=0)
         return Decision(
             step=step,
             ready=True,
             task=self.task,
-            waypoint=trajectories[0, config.waypoint_index].copy(),
+            waypoint=followed[config.waypoint_index].copy(),
             trajectories=trajectories,
             distances=distances,
             window=window,

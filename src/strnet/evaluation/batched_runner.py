@@ -415,20 +415,20 @@ def _timed_act(agent, observation) -> tuple[tuple[float, float], float]:
 
 
 def build_agents(spec: str, count: int, arch: str | None = None, device: str = "cpu", num_samples: int = 8,
-                 localisation: str = "learned", policy=None):
+                 localisation: str = "learned", policy=None, sample_choice: str = "first"):
     """`count` agents for the batched runner -> (agents, label, batcher or None).
 
     A registered agent ("expert", "random") is built `count` times; otherwise the policy (loaded from
     `spec`, or `policy` when given) drives `count` PolicyAgents over one shared backend through a
     CallBatcher.
     """
-    from pathlib import Path
-
     from strnet.evaluation.agents import AGENTS
 
     if policy is None and spec in AGENTS:
         if localisation != "learned":
             raise ValueError(f"--localisation {localisation} applies to a learned policy, not the {spec!r} agent")
+        if sample_choice != "first":
+            raise ValueError(f"--sample-choice {sample_choice} applies to a learned policy, not the {spec!r} agent")
         return [AGENTS.build(spec) for _ in range(count)], spec, None
     from strnet.deploy.backend import TorchBackend
     from strnet.evaluation.policy_agent import NavigationConfig, PolicyAgent
@@ -440,7 +440,10 @@ def build_agents(spec: str, count: int, arch: str | None = None, device: str = "
     batcher = CallBatcher(TorchBackend(policy.eval(), device=device))
     agents = []
     for slot in range(count):
-        agent = PolicyAgent(policy, NavigationConfig(num_samples=num_samples, localisation=localisation), device=device)
+        navigation = NavigationConfig(num_samples=num_samples, localisation=localisation, sample_choice=sample_choice)
+        agent = PolicyAgent(policy, navigation, device=device)
         agent.backend = batcher.proxy(slot)  # the Navigator is built on it at every reset
         agents.append(agent)
-    return agents, f"{Path(str(spec)).name}, {localisation} localisation", batcher
+    from strnet.evaluation.bench_command import agent_label
+
+    return agents, agent_label(spec, localisation, sample_choice), batcher

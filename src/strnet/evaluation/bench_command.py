@@ -11,6 +11,7 @@ import argparse
 import json
 from pathlib import Path
 
+from strnet.deploy.navigator import SAMPLE_CHOICES
 from strnet.evaluation.policy_agent import LOCALISATION_MODES
 
 
@@ -28,6 +29,8 @@ def register(subparsers) -> None:
     p.add_argument("--image-size", nargs=2, type=int, default=[96, 96], metavar=("W", "H"))
     p.add_argument("--device", default="cpu")
     p.add_argument("--num-samples", type=int, default=8, help="action samples per step (policy agents)")
+    p.add_argument("--sample-choice", default="first", choices=SAMPLE_CHOICES,
+                   help="policy agents: follow sample 0 of the action samples (the reference) or their mean")
     p.add_argument("--localisation", default="learned", choices=LOCALISATION_MODES,
                    help="policy agents: closest node from the distance head (learned) or the simulator's pose (oracle)")
     p.add_argument("--plots", type=int, default=6, help="episodes plotted per task and environment (0: none)")
@@ -62,7 +65,8 @@ def load_navigation_policy(spec: str, arch: str | None, device: str):
     return policy
 
 
-def build_agent(spec: str, arch: str | None, device: str, num_samples: int, localisation: str = "learned", policy=None):
+def build_agent(spec: str, arch: str | None, device: str, num_samples: int, localisation: str = "learned", policy=None,
+                sample_choice: str = "first"):
     """-> (agent, label for the report); `policy`: already loaded from `spec`."""
     from strnet.evaluation.agents import AGENTS
 
@@ -70,12 +74,20 @@ def build_agent(spec: str, arch: str | None, device: str, num_samples: int, loca
         if localisation != "learned":
             raise ValueError(f"--localisation {localisation} applies to a learned policy; the {spec!r} agent does not use "
                              "the distance head (the expert localises with the true pose, the random agent not at all)")
+        if sample_choice != "first":
+            raise ValueError(f"--sample-choice {sample_choice} applies to a learned policy; the {spec!r} agent samples nothing")
         return AGENTS.build(spec), spec
     from strnet.evaluation.policy_agent import NavigationConfig, PolicyAgent
 
     policy = policy if policy is not None else load_navigation_policy(spec, arch, device)
-    agent = PolicyAgent(policy, NavigationConfig(num_samples=num_samples, localisation=localisation), device=device)
-    return agent, f"{Path(spec).name}, {localisation} localisation"
+    navigation = NavigationConfig(num_samples=num_samples, localisation=localisation, sample_choice=sample_choice)
+    return PolicyAgent(policy, navigation, device=device), agent_label(spec, localisation, sample_choice)
+
+
+def agent_label(spec: str, localisation: str, sample_choice: str) -> str:
+    """The report's name of a policy agent: the checkpoint, its localisation and, when not sample 0, its sample choice."""
+    label = f"{Path(str(spec)).name}, {localisation} localisation"
+    return label if sample_choice == "first" else f"{label}, the samples' mean followed"
 
 
 def run(args) -> int:
@@ -107,7 +119,7 @@ def run(args) -> int:
         from strnet.evaluation.batched_runner import build_agents, run_tasks_batched
 
         agents, label, batcher = build_agents(args.policy, args.batch_episodes, args.arch, args.device, args.num_samples,
-                                              args.localisation, policy=policy)
+                                              args.localisation, policy=policy, sample_choice=args.sample_choice)
         agent = agents[0]
         out.mkdir(parents=True, exist_ok=True)
         with open(out / "episodes.jsonl", "w") as f:
@@ -115,7 +127,8 @@ def run(args) -> int:
                                         on_record=lambda r: (f.write(json.dumps(r) + "\n"), f.flush()),
                                         progress=not args.no_progress)
     else:
-        agent, label = build_agent(args.policy, args.arch, args.device, args.num_samples, args.localisation, policy=policy)
+        agent, label = build_agent(args.policy, args.arch, args.device, args.num_samples, args.localisation, policy=policy,
+                                   sample_choice=args.sample_choice)
         sim = NavSim(SimConfig(image_size=tuple(args.image_size)), render=True)
         out.mkdir(parents=True, exist_ok=True)
         with open(out / "episodes.jsonl", "w") as f:

@@ -16,6 +16,13 @@ For the diffusion policies (STRNet, NoMaD), per test sample:
   sampled end points explains, 1 - E|mean end - label end|^2 / Var(label end). 0 means the policy
   predicts the same trajectory whatever it sees (cosines near 1 and a small MSE can hide that: most
   trajectories point forward); 1 means it predicts each label.
+* `cond_endpoint_r2` (also for NaviBridger): the same share for a ridge regression from the goal-conditioned condition vector
+  to the label end point, fitted on half of the test trajectories and scored on the other half (and
+  the other way round; the penalty is chosen by the same split within the fitted half): how much of the action the encoder has put into the condition, whatever the
+  head makes of it. A head that draws one sample from the right conditional distribution has an
+  expected error of twice that distribution's variance, so with `num_samples` 1 its `gc_endpoint_r2`
+  is near 2 x `cond_endpoint_r2` - 1 (for a linear relation); a `gc_endpoint_r2` far below that points
+  at the head, a small `cond_endpoint_r2` at the encoder and the data.
 
 NaviBridger (a diffusion bridge, docs/design.md "NaviBridger"): `bridge_loss_goal`, `_nogoal`, `_random`,
 its weighted training loss against the clean actions (the reference's evaluation compared the denoised
@@ -55,10 +62,13 @@ TABLE_METRICS = (
     "noise_loss_goal", "noise_loss_nogoal", "noise_loss_random", "bridge_loss_goal", "bridge_loss_nogoal", "bridge_loss_random",
     "denoise_mse_goal", "dist_mse", "gc_action_mse", "uc_action_mse",
     "gc_waypoint_cos", "uc_waypoint_cos", "gc_trajectory_cos", "uc_trajectory_cos", "gc_endpoint_r2", "uc_endpoint_r2",
-    "action_loss", "gc_angle_cos",
+    "cond_endpoint_r2", "action_loss", "gc_angle_cos",
     "samples",
 )
 INTEGER_METRICS = ("samples", "loc_frames", "loc_pairs", "loc_every", "loc_radius")
+# Ridge penalties (on standardised features) the condition probe chooses from, by cross-validation
+# within the half it fits on.
+PROBE_PENALTIES = (1.0, 10.0, 100.0, 1000.0, 10000.0)
 
 
 def batch_to_device(batch: Mapping[str, Any], device: torch.device) -> dict[str, Any]:
@@ -79,6 +89,67 @@ class _Sums:
 
     def means(self) -> dict[str, float]:
         return {k: (self.sums[k] / self.weights[k] if self.weights[k] > 0 else math.nan) for k in self.sums}
+
+
+class _ConditionProbe:
+    """Goal-conditioned condition vectors, label end points and trajectory names of the action samples."""
+
+    def __init__(self) -> None:
+        self.features: list[torch.Tensor] = []
+        self.targets: list[torch.Tensor] = []
+        self.groups: list[str] = []
+
+    def add(self, cond: torch.Tensor, labels: torch.Tensor, mask: torch.Tensor, trajectories: Sequence[str]) -> None:
+        keep = mask > 0
+        self.features.append(cond[keep].double().cpu())
+        self.targets.append(labels[keep][:, -1].double().cpu())
+        self.groups.extend(name for name, k in zip(trajectories, keep.tolist()) if k)
+
+    def r2(self) -> float:
+        """Two-fold (by trajectory) ridge R^2 of the end point; nan with fewer than four trajectories."""
+        if not self.features:
+            return math.nan
+        x, y = torch.cat(self.features), torch.cat(self.targets)
+        folds = _trajectory_folds(self.groups)
+        if folds is None:
+            return math.nan
+        error = torch.zeros((), dtype=torch.float64)
+        for held_out in (0, 1):
+            fit, score = folds != held_out, folds == held_out
+            penalty = _choose_penalty(x[fit], y[fit], [g for g, f in zip(self.groups, fit.tolist()) if f])
+            error = error + ((ridge_predict(x[fit], y[fit], x[score], penalty) - y[score]) ** 2).sum()
+        variance = ((y - y.mean(dim=0)) ** 2).sum()
+        return float(1.0 - error / variance) if variance > 0 else math.nan
+
+
+def _trajectory_folds(groups: Sequence[str]) -> torch.Tensor | None:
+    """Fold 0 or 1 of each sample, alternating over the sorted trajectory names; None with < 4 trajectories."""
+    names = sorted(set(groups))
+    if len(names) < 4:
+        return None
+    fold_of = {name: i % 2 for i, name in enumerate(names)}
+    return torch.tensor([fold_of[g] for g in groups])
+
+
+def _choose_penalty(x: torch.Tensor, y: torch.Tensor, groups: Sequence[str]) -> float:
+    """The PROBE_PENALTIES entry with the smallest two-fold error within (x, y), split by trajectory."""
+    folds = _trajectory_folds(groups)
+    if folds is None:
+        return PROBE_PENALTIES[len(PROBE_PENALTIES) // 2]
+
+    def error(penalty: float) -> float:
+        return sum(float(((ridge_predict(x[folds != k], y[folds != k], x[folds == k], penalty) - y[folds == k]) ** 2).sum())
+                   for k in (0, 1))
+
+    return min(PROBE_PENALTIES, key=error)
+
+
+def ridge_predict(x: torch.Tensor, y: torch.Tensor, x_new: torch.Tensor, penalty: float) -> torch.Tensor:
+    """Ridge regression of y (N, K) on standardised x (N, D) with an unpenalised intercept -> predictions at x_new."""
+    mean, scale = x.mean(dim=0), x.std(dim=0).clamp(min=1e-6) if len(x) > 1 else torch.ones(x.shape[1], dtype=x.dtype)
+    z, z_new = (x - mean) / scale, (x_new - mean) / scale
+    weights = torch.linalg.solve(z.T @ z + penalty * torch.eye(z.shape[1], dtype=z.dtype), z.T @ (y - y.mean(dim=0)))
+    return z_new @ weights + y.mean(dim=0)
 
 
 def _trajectory_metrics(sums: _Sums, prefix: str, pred: torch.Tensor, label: torch.Tensor, mask: torch.Tensor) -> None:
@@ -117,7 +188,7 @@ def _conditions(policy: nn.Module, obs: torch.Tensor, goal: torch.Tensor, random
 
 
 def _diffusion_batch(policy: nn.Module, batch: dict[str, Any], sums: _Sums, generator: torch.Generator,
-                     num_samples: int, goal_mask_prob: float) -> None:
+                     num_samples: int, goal_mask_prob: float, probe: _ConditionProbe) -> None:
     obs, goal = batch["obs_image"], batch["goal_image"]
     b, device = obs.shape[0], obs.device
     conds = _conditions(policy, obs, goal, (torch.rand(b, generator=generator) < goal_mask_prob).float().to(device))
@@ -132,12 +203,13 @@ def _diffusion_batch(policy: nn.Module, batch: dict[str, Any], sums: _Sums, gene
         sums.add(f"noise_loss_{name}", ((pred - noise) ** 2).mean(dim=(1, 2)), action_mask)
     distance = policy.predict_distance(conds["goal"]).float().squeeze(-1)
     sums.add("dist_mse", (distance - batch["distance"].float()) ** 2, torch.ones(b, device=device))
+    probe.add(conds["goal"], labels, action_mask, batch["trajectory"])
     _trajectory_metrics(sums, "gc", policy.sample_from_cond(conds["goal"], num_samples, generator).float(), labels, action_mask)
     _trajectory_metrics(sums, "uc", policy.sample_from_cond(conds["nogoal"], num_samples, generator).float(), labels, action_mask)
 
 
 def _bridge_batch(policy: nn.Module, batch: dict[str, Any], sums: _Sums, generator: torch.Generator,
-                  num_samples: int, goal_mask_prob: float) -> None:
+                  num_samples: int, goal_mask_prob: float, probe: _ConditionProbe) -> None:
     from strnet.training.objectives import BridgeObjective
 
     obs, goal = batch["obs_image"], batch["goal_image"]
@@ -156,6 +228,7 @@ def _bridge_batch(policy: nn.Module, batch: dict[str, Any], sums: _Sums, generat
             sums.add("denoise_mse_goal", terms["xs_mse"].float(), action_mask)
     distance = policy.predict_distance(conds["goal"]).float().squeeze(-1)
     sums.add("dist_mse", (distance - batch["distance"].float()) ** 2, torch.ones(b, device=device))
+    probe.add(conds["goal"], labels, action_mask, batch["trajectory"])
     for prefix, name in (("gc", "goal"), ("uc", "nogoal")):
         pred = policy.sample_from_cond(conds[name], num_samples, generator, obs_img=frames).float()
         _trajectory_metrics(sums, prefix, pred, labels, action_mask)
@@ -202,6 +275,7 @@ def evaluate(
     device = next(policy.parameters()).device
     generator = torch.Generator().manual_seed(int(seed))
     sums = _Sums()
+    probe = _ConditionProbe()
     samples = action_samples = 0
     sampler = policy.capabilities.sampler  # what the policy declares: ddpm, bridge or regression
     try:
@@ -212,9 +286,9 @@ def evaluate(
             if not policy.config.navigation:
                 _prior_network_batch(policy, batch, sums, generator, num_samples)
             elif sampler == "bridge":
-                _bridge_batch(policy, batch, sums, generator, num_samples, goal_mask_prob)
+                _bridge_batch(policy, batch, sums, generator, num_samples, goal_mask_prob, probe)
             elif sampler == "ddpm":
-                _diffusion_batch(policy, batch, sums, generator, num_samples, goal_mask_prob)
+                _diffusion_batch(policy, batch, sums, generator, num_samples, goal_mask_prob, probe)
             else:
                 _regression_batch(policy, batch, sums)
             samples += int(batch["action_mask"].shape[0])
@@ -223,7 +297,8 @@ def evaluate(
         policy.train(was_training)
     if samples == 0:
         raise ValueError("evaluate: the data yielded no batches")
-    return {**_endpoint_r2(sums.means()), "samples": float(samples), "action_samples": float(action_samples)}
+    probe_metrics = {"cond_endpoint_r2": probe.r2()} if probe.features else {}
+    return {**_endpoint_r2(sums.means()), **probe_metrics, "samples": float(samples), "action_samples": float(action_samples)}
 
 
 def format_table(results: Mapping[str, Mapping[str, float]], metrics: Sequence[str] = TABLE_METRICS) -> str:
