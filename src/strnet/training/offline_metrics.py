@@ -16,13 +16,15 @@ For the diffusion policies (STRNet, NoMaD), per test sample:
   sampled end points explains, 1 - E|mean end - label end|^2 / Var(label end). 0 means the policy
   predicts the same trajectory whatever it sees (cosines near 1 and a small MSE can hide that: most
   trajectories point forward); 1 means it predicts each label.
-* `cond_endpoint_r2` (also for NaviBridger): the same share for a ridge regression from the goal-conditioned condition vector
-  to the label end point, fitted on half of the test trajectories and scored on the other half (and
-  the other way round; the penalty is chosen by the same split within the fitted half): how much of the action the encoder has put into the condition, whatever the
-  head makes of it. A head that draws one sample from the right conditional distribution has an
-  expected error of twice that distribution's variance, so with `num_samples` 1 its `gc_endpoint_r2`
-  is near 2 x `cond_endpoint_r2` - 1 (for a linear relation); a `gc_endpoint_r2` far below that points
-  at the head, a small `cond_endpoint_r2` at the encoder and the data.
+* `cond_endpoint_r2` (also for NaviBridger): the same share for a ridge regression from the
+  goal-conditioned condition vector to the label end point, fitted on half of the test trajectories
+  and scored on the other half, and the other way round (the penalty is chosen by the same split
+  within the fitted half): how much of the action the encoder has put into the condition, whatever
+  the head makes of it. It needs a few thousand action samples for a 256-dimensional condition. A
+  head that draws one sample from the right conditional distribution has an expected error of twice
+  that distribution's variance, so with `num_samples` 1 its `gc_endpoint_r2` is near
+  2 x `cond_endpoint_r2` - 1 (for a linear relation); a `gc_endpoint_r2` far below that points at the
+  head, a small `cond_endpoint_r2` at the encoder and the data.
 
 NaviBridger (a diffusion bridge, docs/design.md "NaviBridger"): `bridge_loss_goal`, `_nogoal`, `_random`,
 its weighted training loss against the clean actions (the reference's evaluation compared the denoised
@@ -146,7 +148,8 @@ def _choose_penalty(x: torch.Tensor, y: torch.Tensor, groups: Sequence[str]) -> 
 
 def ridge_predict(x: torch.Tensor, y: torch.Tensor, x_new: torch.Tensor, penalty: float) -> torch.Tensor:
     """Ridge regression of y (N, K) on standardised x (N, D) with an unpenalised intercept -> predictions at x_new."""
-    mean, scale = x.mean(dim=0), x.std(dim=0).clamp(min=1e-6) if len(x) > 1 else torch.ones(x.shape[1], dtype=x.dtype)
+    mean = x.mean(dim=0)
+    scale = x.std(dim=0).clamp(min=1e-6) if len(x) > 1 else torch.ones_like(mean)
     z, z_new = (x - mean) / scale, (x_new - mean) / scale
     weights = torch.linalg.solve(z.T @ z + penalty * torch.eye(z.shape[1], dtype=z.dtype), z.T @ (y - y.mean(dim=0)))
     return z_new @ weights + y.mean(dim=0)
