@@ -116,5 +116,5 @@ def test_eval_writes_json_and_table(trained_run):
                 "gc_waypoint_cos", "uc_waypoint_cos", "gc_trajectory_cos", "uc_trajectory_cos"):
         assert key in metrics and metrics[key] == metrics[key], key  # present and not NaN
     assert -1.0 <= metrics["gc_waypoint_cos"] <= 1.0
-    assert "gc_endpoint_r2" in metrics and "uc_endpoint_r2" in metrics  # NaN when the labels' end points do not vary
+    assert {"gc_endpoint_r2", "uc_endpoint_r2", "cond_endpoint_r2"} <= set(metrics)  # NaN when the labels' end points do not vary
     assert report["checkpoint"]["weights"] == "ema" and "noise_loss_goal" in result.stdout
