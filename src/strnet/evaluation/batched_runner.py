@@ -423,15 +423,12 @@ def build_agents(spec: str, count: int, arch: str | None = None, device: str = "
     CallBatcher.
     """
     from strnet.evaluation.agents import AGENTS
+    from strnet.evaluation.policy_agent import NavigationConfig, PolicyAgent, agent_label, refuse_policy_options
 
     if policy is None and spec in AGENTS:
-        if localisation != "learned":
-            raise ValueError(f"--localisation {localisation} applies to a learned policy, not the {spec!r} agent")
-        if sample_choice != "first":
-            raise ValueError(f"--sample-choice {sample_choice} applies to a learned policy, not the {spec!r} agent")
+        refuse_policy_options(spec, localisation, sample_choice)
         return [AGENTS.build(spec) for _ in range(count)], spec, None
     from strnet.deploy.backend import TorchBackend
-    from strnet.evaluation.policy_agent import NavigationConfig, PolicyAgent
 
     if policy is None:
         from strnet.loading import load_policy
@@ -444,6 +441,4 @@ def build_agents(spec: str, count: int, arch: str | None = None, device: str = "
         agent = PolicyAgent(policy, navigation, device=device)
         agent.backend = batcher.proxy(slot)  # the Navigator is built on it at every reset
         agents.append(agent)
-    from strnet.evaluation.bench_command import agent_label
-
     return agents, agent_label(spec, localisation, sample_choice), batcher

@@ -12,7 +12,13 @@ import json
 from pathlib import Path
 
 from strnet.deploy.navigator import SAMPLE_CHOICES
-from strnet.evaluation.policy_agent import LOCALISATION_MODES
+from strnet.evaluation.policy_agent import (
+    LOCALISATION_MODES,
+    NavigationConfig,
+    PolicyAgent,
+    agent_label,
+    refuse_policy_options,
+)
 
 
 def register(subparsers) -> None:
@@ -71,23 +77,12 @@ def build_agent(spec: str, arch: str | None, device: str, num_samples: int, loca
     from strnet.evaluation.agents import AGENTS
 
     if spec in AGENTS:
-        if localisation != "learned":
-            raise ValueError(f"--localisation {localisation} applies to a learned policy; the {spec!r} agent does not use "
-                             "the distance head (the expert localises with the true pose, the random agent not at all)")
-        if sample_choice != "first":
-            raise ValueError(f"--sample-choice {sample_choice} applies to a learned policy; the {spec!r} agent samples nothing")
+        refuse_policy_options(spec, localisation, sample_choice)
         return AGENTS.build(spec), spec
-    from strnet.evaluation.policy_agent import NavigationConfig, PolicyAgent
 
     policy = policy if policy is not None else load_navigation_policy(spec, arch, device)
     navigation = NavigationConfig(num_samples=num_samples, localisation=localisation, sample_choice=sample_choice)
     return PolicyAgent(policy, navigation, device=device), agent_label(spec, localisation, sample_choice)
-
-
-def agent_label(spec: str, localisation: str, sample_choice: str) -> str:
-    """The report's name of a policy agent: the checkpoint, its localisation and, when not sample 0, its sample choice."""
-    label = f"{Path(str(spec)).name}, {localisation} localisation"
-    return label if sample_choice == "first" else f"{label}, the samples' mean followed"
 
 
 def run(args) -> int:

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -51,6 +52,21 @@ class NavigationConfig(NavigatorConfig):
         super().__post_init__()
         if self.localisation not in LOCALISATION_MODES:
             raise ValueError(f"NavigationConfig: localisation={self.localisation!r} is not one of {LOCALISATION_MODES}")
+
+
+def refuse_policy_options(spec: str, localisation: str, sample_choice: str) -> None:
+    """Raise for options that only a learned policy has, asked of the reference agent `spec`."""
+    if localisation != "learned":
+        raise ValueError(f"--localisation {localisation} applies to a learned policy; the {spec!r} agent does not use "
+                         "the distance head (the expert localises with the true pose, the random agent not at all)")
+    if sample_choice != "first":
+        raise ValueError(f"--sample-choice {sample_choice} applies to a learned policy; the {spec!r} agent samples nothing")
+
+
+def agent_label(spec: str, localisation: str, sample_choice: str) -> str:
+    """The report's name of a policy agent: the checkpoint, its localisation and, when not sample 0, its sample choice."""
+    label = f"{Path(str(spec)).name}, {localisation} localisation"
+    return label if sample_choice == "first" else f"{label}, the samples' mean followed"
 
 
 class PolicyAgent(Agent):

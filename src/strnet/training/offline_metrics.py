@@ -151,8 +151,9 @@ def ridge_predict(x: torch.Tensor, y: torch.Tensor, x_new: torch.Tensor, penalty
     mean = x.mean(dim=0)
     scale = x.std(dim=0).clamp(min=1e-6) if len(x) > 1 else torch.ones_like(mean)
     z, z_new = (x - mean) / scale, (x_new - mean) / scale
-    weights = torch.linalg.solve(z.T @ z + penalty * torch.eye(z.shape[1], dtype=z.dtype), z.T @ (y - y.mean(dim=0)))
-    return z_new @ weights + y.mean(dim=0)
+    y_mean = y.mean(dim=0)
+    weights = torch.linalg.solve(z.T @ z + penalty * torch.eye(z.shape[1], dtype=z.dtype), z.T @ (y - y_mean))
+    return z_new @ weights + y_mean
 
 
 def _trajectory_metrics(sums: _Sums, prefix: str, pred: torch.Tensor, label: torch.Tensor, mask: torch.Tensor) -> None:
