@@ -33,8 +33,11 @@ from strnet.training.config import RunConfig
 
 
 def stack(batch: dict, inputs: str) -> torch.Tensor:
+    """The images `inputs` names, stacked as channels: context frames, current frame + goal, or all of them."""
     obs, goal = batch["obs_image"], batch["goal_image"]
-    return {"context": obs, "goal": torch.cat([obs[:, -3:], goal], 1), "all": torch.cat([obs, goal], 1)}[inputs]
+    if inputs == "context":
+        return obs
+    return torch.cat([obs[:, -3:] if inputs == "goal" else obs, goal], dim=1)
 
 
 class StackedRegressor(nn.Module):
