@@ -158,15 +158,16 @@ def tiny_split(tmp_path_factory):
     return root, data, GNMDataset(dataset, sampling, "test")
 
 
-@pytest.mark.parametrize("arch", ["strnet", "nomad", "vint"])
-def test_real_policies_match_their_unfactorised_distance(tiny_split, arch):
-    """The factorised pairs give what the policy's own `encode` + distance head give (float tolerance)."""
+@pytest.mark.parametrize("arch, goal_frames", [("strnet", 1), ("nomad", 1), ("vint", 1), ("strnet", 2)])
+def test_real_policies_match_their_unfactorised_distance(tiny_split, arch, goal_frames):
+    """The factorised pairs give what the policy's own `encode` + distance head give (float tolerance),
+    also when the goal trunk reads the previous frame too."""
     from strnet.data.image import frames_to_tensor
     from strnet.evaluation.localisation import evaluate_localisation
 
     _, _, split = tiny_split
     torch.manual_seed(0)
-    policy = strnet.build_policy(arch, image_size=[32, 32], context_size=1).eval()
+    policy = strnet.build_policy(arch, image_size=[32, 32], context_size=1, goal_frames=goal_frames).eval()
 
     def load(indices):
         return frames_to_tensor(split.frames.get(0, list(indices))).reshape(len(indices), 3, 32, 32)

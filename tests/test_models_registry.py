@@ -17,7 +17,9 @@ VARIANTS = [(arch, {}) for arch in list_policies()] + [
     ("nomad", {"context_size": 0}),
 ] + [(arch, {"obs_encoder": "convnet-small"}) for arch in list_policies()] + [
     (arch, {"obs_encoder": "convnet-small", "trunk_norm": norm}) for arch in list_policies() for norm in ("batch", "group")
-] + [("nomad", {"trunk_norm": "batch"})]
+] + [("nomad", {"trunk_norm": "batch"})] + [
+    (arch, {"obs_encoder": "convnet-small", "goal_frames": 2}) for arch in list_policies()
+]
 
 
 def _inputs(policy, batch=3, seed=0):

@@ -87,6 +87,12 @@ class PolicyConfig:
     # trained on 3,000 generated pairs kept a test rank correlation near 0 after 300 steps, with
     # "batch" it reached 0.42 in 200. A policy with a non-reference value has no official layout.
     trunk_norm: str | None = None
+    # How many of the newest observation frames the goal trunk sees, stacked as channels before the
+    # goal image (oldest first). 1, the current frame alone, is every reference architecture's. The
+    # observation trunk pools each frame to a vector before the frames meet, so the motion between
+    # frames reaches the condition only through the goal trunk when this is above 1. A policy with
+    # another value has no official layout.
+    goal_frames: int = 1
 
     def __post_init__(self) -> None:
         try:
@@ -97,6 +103,9 @@ class PolicyConfig:
             _fail(self, "image_size", self.image_size, "[width, height], two integers of at least 32 pixels")
         validation.integer(type(self).__name__, "context_size", self.context_size, 0)
         validation.integer(type(self).__name__, "len_traj_pred", self.len_traj_pred, 1)
+        validation.integer(type(self).__name__, "goal_frames", self.goal_frames, 1)
+        if self.goal_frames > self.context_size + 1:
+            _fail(self, "goal_frames", self.goal_frames, f"at most context_size + 1 = {self.context_size + 1} (the frames a sample has)")
         if len(self.image_size) != 2 or min(self.image_size) < 32:
             _fail(self, "image_size", self.image_size, "[width, height], each at least 32 pixels")
         if self.trunk_norm not in (None, "group", "batch"):
@@ -219,6 +228,8 @@ class VintConfig(PolicyConfig):
                 _fail(self, "encoding_size", self.encoding_size, f"the same value as obs_encoding_size={self.obs_encoding_size}")
             self.obs_encoding_size = self.encoding_size
         self.encoding_size = self.obs_encoding_size
+        if self.late_fusion and self.goal_frames != 1:
+            _fail(self, "goal_frames", self.goal_frames, "1 with late_fusion (the goal trunk then sees the goal image alone)")
         if self.obs_encoding_size % self.mha_num_attention_heads:
             _fail(self, "mha_num_attention_heads", self.mha_num_attention_heads, f"a divisor of obs_encoding_size={self.obs_encoding_size}")
 

@@ -28,6 +28,7 @@ class TorchBackend:
         config = policy.config
         self.arch = policy.arch
         self.context_size = int(config.context_size)
+        self.goal_frames = int(config.goal_frames)
         self.image_size = tuple(int(v) for v in config.image_size)
         self.len_traj_pred = int(config.len_traj_pred)
         self.can_mask_goal = policy.capabilities.goal_masking
@@ -60,7 +61,7 @@ class TorchBackend:
             return self._out(self.policy.encode_observations(self._in(frames)))
 
     def encode_goals(self, current: np.ndarray, goals: np.ndarray) -> np.ndarray:
-        """current (B, 3, H, W), goals (B, 3, H, W) -> (B, D)."""
+        """current (B, 3*goal_frames, H, W), the newest frames oldest first; goals (B, 3, H, W) -> (B, D)."""
         with self.torch.no_grad():
             return self._out(self.policy.encode_goals(self._in(current), self._in(goals)))
 

@@ -275,7 +275,8 @@ class Navigator:
         if backend.can_mask_goal:
             mask = np.full((k,), 1 if masked else 0, dtype=np.int64)
         frames = self.cache.frames()
-        current = np.repeat(frames[-1:], k, axis=0)
+        recent = frames[-backend.goal_frames :]  # what the goal trunk sees beside each goal
+        current = np.repeat(recent.reshape(1, -1, *frames.shape[2:]), k, axis=0)
         if self.config.mode == "reference":
             obs_img = frames.reshape(1, -1, *frames.shape[2:]).repeat(k, axis=0)
             return backend.encode(obs_img, goals, mask)

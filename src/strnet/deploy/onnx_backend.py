@@ -113,6 +113,7 @@ class OnnxBackend:
         config = self.metadata["config"]
         self.arch = self.metadata["arch"]
         self.context_size = int(config["context_size"])
+        self.goal_frames = int(config.get("goal_frames", 1))  # exports before the key: the current frame alone
         self.image_size = tuple(int(v) for v in config["image_size"])
         self.len_traj_pred = int(config["len_traj_pred"])
         # Old exports carry no capabilities: the architecture's declared ones (strnet.config, no torch).
@@ -169,7 +170,7 @@ class OnnxBackend:
         b, _, h, w = obs_img.shape
         frames = obs_img.reshape(b * (self.context_size + 1), 3, h, w)
         tokens = self.encode_observations(frames).reshape(b, self.context_size + 1, -1)
-        return self.fuse(tokens, self.encode_goals(obs_img[:, -3:], goal_img), goal_mask)
+        return self.fuse(tokens, self.encode_goals(obs_img[:, -3 * self.goal_frames :], goal_img), goal_mask)
 
     def predict_distance(self, cond: np.ndarray) -> np.ndarray:
         return self.run("distance_head", cond=cond.astype(np.float32))[:, 0]

@@ -2,7 +2,7 @@
 
 `export_onnx(policy, out_dir)` writes, each with a dynamic batch axis:
   obs_trunk.onnx       frames (N, 3, H, W)                         -> obs_tokens (N, D)
-  goal_trunk.onnx      current (B, 3, H, W), goal (B, 3, H, W)     -> goal_tokens (B, D)
+  goal_trunk.onnx      current (B, 3*goal_frames, H, W), goal (B, 3, H, W) -> goal_tokens (B, D)
   fusion.onnx          obs_tokens (B, c+1, D), goal_tokens (B, D) [, goal_mask (B,) int64] -> cond (B, D')
   noise_predictor.onnx sample (B, L, 2), timestep (B,) int64, cond (B, D) -> noise (B, L, 2)   (NoMaD, STRNet)
   film_biases.onnx     timestep (T,) int64, cond (T, D) -> bias_0 .. bias_{n-1} (T, C_i)      (NoMaD, STRNet)
@@ -246,7 +246,7 @@ def example_inputs(policy, batch: int = 2) -> dict[str, dict[str, Any]]:
     g = torch.Generator().manual_seed(0)
     inputs: dict[str, dict[str, Any]] = {
         "obs_trunk": {"frames": torch.randn(batch * (c + 1), 3, h, w, generator=g)},
-        "goal_trunk": {"current": torch.randn(batch, 3, h, w, generator=g), "goal": torch.randn(batch, 3, h, w, generator=g)},
+        "goal_trunk": {"current": torch.randn(batch, 3 * config.goal_frames, h, w, generator=g), "goal": torch.randn(batch, 3, h, w, generator=g)},
         "fusion": {"obs_tokens": torch.randn(batch, c + 1, d, generator=g), "goal_tokens": torch.randn(batch, d, generator=g)},
         "distance_head": {"cond": torch.randn(batch, cond_dim, generator=g)},
     }

@@ -177,7 +177,7 @@ def predict_map_distances(policy, frames: Any, num_frames: int, every: int, radi
     """
     import torch
 
-    context = policy.config.context_size
+    context, goal_frames = policy.config.context_size, policy.config.goal_frames
     first = context * waypoint_spacing
     if num_frames <= first:
         raise ValueError(f"a trajectory of {num_frames} frames has no frame with a full context of {context} x {waypoint_spacing}")
@@ -196,7 +196,8 @@ def predict_map_distances(policy, frames: Any, num_frames: int, every: int, radi
         rows, cols = (torch.as_tensor(v, device=device) for v in zip(*pairs[b : b + batch_size]))
         t = torch.as_tensor(current, device=device)[rows]
         goal = torch.as_tensor(nodes, device=device)[cols]
-        cond = policy.fuse(tokens[t[:, None] + offsets], policy.encode_goals(images[t], images[goal]), torch.zeros(len(t), device=device))
+        recent = images[t[:, None] + offsets[-goal_frames:]].flatten(1, 2)  # the goal trunk's newest frames
+        cond = policy.fuse(tokens[t[:, None] + offsets], policy.encode_goals(recent, images[goal]), torch.zeros(len(t), device=device))
         predicted[rows.cpu().numpy(), cols.cpu().numpy()] = policy.predict_distance(cond).float().squeeze(-1).cpu().numpy()
     return MapLocalisation(predicted=predicted, frames=current, nodes=nodes)
 

@@ -28,12 +28,14 @@ class NoMaDEncoder(FactorisedEncoder):
         mha_ff_dim_factor: int = 4,
         obs_encoder: str = "efficientnet-b0",
         trunk_norm: str = "group",
+        goal_frames: int = 1,
     ) -> None:
         super().__init__()
         self.context_size = context_size
+        self.goal_frames = goal_frames
         self.encoding_size = self.token_size = encoding_size
         self.obs_encoder = build_trunk(obs_encoder, 3, group_norm=trunk_norm == "group", dropout=True)
-        self.goal_encoder = build_trunk(obs_encoder, 6, group_norm=trunk_norm == "group", dropout=True)
+        self.goal_encoder = build_trunk(obs_encoder, 3 * (goal_frames + 1), group_norm=trunk_norm == "group", dropout=True)
         num_features = self.obs_encoder.num_features
         self.compress_obs_enc = nn.Linear(num_features, encoding_size)
         self.compress_goal_enc = nn.Linear(num_features, encoding_size)
@@ -53,9 +55,9 @@ class NoMaDEncoder(FactorisedEncoder):
         """frames (N, 3, H, W) -> observation tokens (N, D)."""
         return self.compress_obs_enc(self.obs_encoder(frames))
 
-    def encode_goals(self, current_frame: torch.Tensor, goal_img: torch.Tensor) -> torch.Tensor:
-        """current_frame (B, 3, H, W), goal_img (B, 3, H, W) -> goal tokens (B, D)."""
-        return self.compress_goal_enc(self.goal_encoder(torch.cat([current_frame, goal_img], dim=1)))
+    def encode_goals(self, recent: torch.Tensor, goal_img: torch.Tensor) -> torch.Tensor:
+        """recent (B, 3*goal_frames, H, W), the newest frames oldest first; goal_img (B, 3, H, W) -> goal tokens (B, D)."""
+        return self.compress_goal_enc(self.goal_encoder(torch.cat([recent, goal_img], dim=1)))
 
     def fuse(self, obs_tokens: torch.Tensor, goal_tokens: torch.Tensor, goal_mask: torch.Tensor | None = None) -> torch.Tensor:
         """obs_tokens (B, c+1, D), goal_tokens (B, D), goal_mask (B,) of 0/1 or None -> (B, D)."""

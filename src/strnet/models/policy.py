@@ -110,9 +110,9 @@ class NavPolicy(DeclaredPolicy, SamplingMixin, nn.Module):
         """frames (N, 3, H, W) -> (N, D)."""
         return self.vision_encoder.encode_observations(frames)
 
-    def encode_goals(self, current_frame: torch.Tensor, goal_img: torch.Tensor) -> torch.Tensor:
-        """current_frame (B, 3, H, W), goal_img (B, 3, H, W) -> (B, D)."""
-        return self.vision_encoder.encode_goals(current_frame, goal_img)
+    def encode_goals(self, recent: torch.Tensor, goal_img: torch.Tensor) -> torch.Tensor:
+        """recent (B, 3*goal_frames, H, W), the newest frames oldest first; goal_img (B, 3, H, W) -> (B, D)."""
+        return self.vision_encoder.encode_goals(recent, goal_img)
 
     def fuse(self, obs_tokens: torch.Tensor, goal_tokens: torch.Tensor, goal_mask: torch.Tensor | None = None) -> torch.Tensor:
         """obs_tokens (B, c+1, D), goal_tokens (B, D), goal_mask (B,) -> (B, D)."""
@@ -176,6 +176,7 @@ class VintPolicy(DeclaredPolicy, SamplingMixin, ViNT):
             mha_ff_dim_factor=config.mha_ff_dim_factor,
             obs_encoder=config.obs_encoder,
             trunk_norm=config.trunk_norm or "batch",
+            goal_frames=config.goal_frames,
         )
         self.config = config  # token_size is ViNT's (obs_encoding_size)
 
@@ -242,6 +243,7 @@ def _build_strnet(config: StrnetConfig) -> NavPolicy:
         temporal_fusion=config.temporal_fusion,
         obs_encoder=config.obs_encoder,
         trunk_norm=config.trunk_norm or "group",
+        goal_frames=config.goal_frames,
     )
     return NavPolicy(config, encoder)
 
@@ -256,6 +258,7 @@ def build_nomad_encoder(config: NomadConfig) -> NoMaDEncoder:
         mha_ff_dim_factor=config.mha_ff_dim_factor,
         obs_encoder=config.obs_encoder,
         trunk_norm=config.trunk_norm or "group",
+        goal_frames=config.goal_frames,
     )
 
 

@@ -213,14 +213,16 @@ class STRNetEncoder(FactorisedEncoder):
         temporal_fusion: bool = True,
         obs_encoder: str = "efficientnet-b0",
         trunk_norm: str = "group",
+        goal_frames: int = 1,
     ) -> None:
         super().__init__()
         self.context_size = context_size
+        self.goal_frames = goal_frames
         self.encoding_size = self.token_size = encoding_size
         self.obs_encoder = build_trunk(obs_encoder, 3, group_norm=trunk_norm == "group", dropout=False)
         num_features = self.obs_encoder.num_features
         self.obs_adapter = _adapter(num_features, encoding_size)
-        self.goal_encoder = build_trunk(obs_encoder, 6, group_norm=trunk_norm == "group", dropout=False)
+        self.goal_encoder = build_trunk(obs_encoder, 3 * (goal_frames + 1), group_norm=trunk_norm == "group", dropout=False)
         self.goal_adapter = _adapter(num_features, encoding_size)
         blocks = []
         if spatial_aggregation or temporal_fusion:
@@ -241,11 +243,11 @@ class STRNetEncoder(FactorisedEncoder):
         features = self.obs_encoder(frames)[..., None, None]
         return self.obs_adapter(features).flatten(start_dim=1)
 
-    def encode_goals(self, current_frame: torch.Tensor, goal_img: torch.Tensor) -> torch.Tensor:
-        """current_frame (B, 3, H, W), goal_img (B, 3, H', W') -> goal tokens (B, D)."""
-        if goal_img.shape[-2:] != current_frame.shape[-2:]:
-            goal_img = F.interpolate(goal_img, size=current_frame.shape[-2:], mode="bilinear", align_corners=False)
-        features = self.goal_encoder(torch.cat([current_frame, goal_img], dim=1))[..., None, None]
+    def encode_goals(self, recent: torch.Tensor, goal_img: torch.Tensor) -> torch.Tensor:
+        """recent (B, 3*goal_frames, H, W), the newest frames oldest first; goal_img (B, 3, H', W') -> goal tokens (B, D)."""
+        if goal_img.shape[-2:] != recent.shape[-2:]:
+            goal_img = F.interpolate(goal_img, size=recent.shape[-2:], mode="bilinear", align_corners=False)
+        features = self.goal_encoder(torch.cat([recent, goal_img], dim=1))[..., None, None]
         return self.goal_adapter(features).flatten(start_dim=1)
 
     def fuse(self, obs_tokens: torch.Tensor, goal_tokens: torch.Tensor, goal_mask: torch.Tensor | None = None) -> torch.Tensor:

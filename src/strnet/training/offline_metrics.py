@@ -186,7 +186,7 @@ def _conditions(policy: nn.Module, obs: torch.Tensor, goal: torch.Tensor, random
     b, _, h, w = obs.shape
     context = policy.config.context_size + 1
     obs_tokens = policy.encode_observations(obs.reshape(b * context, 3, h, w)).reshape(b, context, -1)
-    goal_tokens = policy.encode_goals(obs[:, -3:], goal)
+    goal_tokens = policy.encode_goals(obs[:, -3 * policy.config.goal_frames :], goal)
     masks = {"goal": torch.zeros(b, device=obs.device), "nogoal": torch.ones(b, device=obs.device), "random": random_mask}
     return {name: policy.fuse(obs_tokens, goal_tokens, mask) for name, mask in masks.items()}
 
