@@ -75,7 +75,7 @@ def test_decision_shapes_and_scaling():
 class LineBackend:
     """A fake backend: frames are constant images whose value v encodes a position; distance = |goal - now|."""
 
-    arch, context_size, image_size, len_traj_pred, can_mask_goal, name = "fake", 0, (32, 32), 8, True, "fake"
+    arch, context_size, goal_frames, image_size, len_traj_pred, can_mask_goal, name = "fake", 0, 1, (32, 32), 8, True, "fake"
 
     def make_generator(self, seed):
         return None

@@ -95,7 +95,7 @@ class _IndexPolicy(nn.Module):
 
     def __init__(self, context_size: int, waypoint_spacing: int):
         super().__init__()
-        self.config = type("Config", (), {"context_size": context_size})()
+        self.config = type("Config", (), {"context_size": context_size, "goal_frames": 1})()
         self.ws = waypoint_spacing
         self.anchor = nn.Parameter(torch.zeros(()))
         self.encoded = 0
