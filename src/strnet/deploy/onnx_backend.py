@@ -22,6 +22,7 @@ import numpy as np
 
 from strnet.config import CONFIGS
 from strnet.deploy.onnx_export import METADATA_FILE, bias_inputs
+from strnet.models.frames import newest_frames
 from strnet.models.handcraft_prior import HandcraftRule
 
 
@@ -170,7 +171,7 @@ class OnnxBackend:
         b, _, h, w = obs_img.shape
         frames = obs_img.reshape(b * (self.context_size + 1), 3, h, w)
         tokens = self.encode_observations(frames).reshape(b, self.context_size + 1, -1)
-        return self.fuse(tokens, self.encode_goals(obs_img[:, -3 * self.goal_frames :], goal_img), goal_mask)
+        return self.fuse(tokens, self.encode_goals(newest_frames(obs_img, self.goal_frames), goal_img), goal_mask)
 
     def predict_distance(self, cond: np.ndarray) -> np.ndarray:
         return self.run("distance_head", cond=cond.astype(np.float32))[:, 0]

@@ -13,6 +13,8 @@ import abc
 import torch
 from torch import nn
 
+from strnet.models.frames import newest_frames
+
 
 class FactorisedEncoder(nn.Module, abc.ABC):
     """Subclasses set `context_size`, `token_size` and `goal_frames` and define the three steps."""
@@ -38,4 +40,4 @@ class FactorisedEncoder(nn.Module, abc.ABC):
         b, _, h, w = obs_img.shape
         frames = obs_img.reshape(b * (self.context_size + 1), 3, h, w)
         obs_tokens = self.encode_observations(frames).reshape(b, self.context_size + 1, self.token_size)
-        return self.fuse(obs_tokens, self.encode_goals(obs_img[:, -3 * self.goal_frames :], goal_img), goal_mask)
+        return self.fuse(obs_tokens, self.encode_goals(newest_frames(obs_img, self.goal_frames), goal_img), goal_mask)

@@ -57,6 +57,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from strnet.models import diffusion
+from strnet.models.frames import newest_frames
 
 GOAL_MASKS = ("goal", "nogoal", "random")
 # Columns of the printed table, in order; a metric an architecture does not have is shown as "-".
@@ -186,7 +187,7 @@ def _conditions(policy: nn.Module, obs: torch.Tensor, goal: torch.Tensor, random
     b, _, h, w = obs.shape
     context = policy.config.context_size + 1
     obs_tokens = policy.encode_observations(obs.reshape(b * context, 3, h, w)).reshape(b, context, -1)
-    goal_tokens = policy.encode_goals(obs[:, -3 * policy.config.goal_frames :], goal)
+    goal_tokens = policy.encode_goals(newest_frames(obs, policy.config.goal_frames), goal)
     masks = {"goal": torch.zeros(b, device=obs.device), "nogoal": torch.ones(b, device=obs.device), "random": random_mask}
     return {name: policy.fuse(obs_tokens, goal_tokens, mask) for name, mask in masks.items()}
 
