@@ -62,18 +62,52 @@ def test_batched_expert_equals_sequential():
     assert [(r["task"], r["episode"]) for r in seen] == [(r["task"], r["episode"]) for r in sequential]
 
 
-@pytest.mark.slow  # 21 s and 16 s in the fast selection (2 workers, load ~3)
-@pytest.mark.parametrize("arch,extra", [("strnet", dict(gnn_layers=1, K_list=[8])), ("nomad", {})])
-def test_batched_policy_equals_sequential(arch, extra):
+def untrained_policy(arch, extra):
+    """A fresh policy whose BatchNorm statistics are set from a few random batches.
+
+    With the initial statistics (mean 0, variance 1) a fresh policy's condition barely depends on its
+    input: its distance predictions for different goals differ by 1e-7 to 1e-6, so the navigator's
+    arg-min over topological-map nodes is decided by float rounding. With calibrated statistics they
+    differ by ~0.05 and the policy's decisions depend on its images, as a trained policy's do."""
     torch.manual_seed(0)
     policy = strnet.build_policy(arch, image_size=[32, 32], context_size=2, obs_encoder="convnet-small",
-                                 trunk_norm="batch", **extra).eval()
+                                 trunk_norm="batch", **extra)
+    for module in policy.modules():
+        if isinstance(module, torch.nn.modules.batchnorm._BatchNorm):
+            module.momentum = None  # a plain average over the calibration batches
+    policy.train()
+    with torch.no_grad():
+        for _ in range(4):
+            policy.encode(torch.randn(16, 9, 32, 32), torch.randn(16, 3, 32, 32))
+    return policy.eval()
+
+
+@pytest.mark.slow  # ~40 s per architecture in the fast selection (2 workers, load ~3)
+@pytest.mark.parametrize("arch,extra", [("strnet", dict(gnn_layers=1, K_list=[8])), ("nomad", {})])
+def test_batched_policy_equals_sequential(arch, extra):
+    """With one live episode the batched runner (worker processes, the per-slot proxies of the shared
+    backend, per-episode generators, the batched DDPM sampler) gives the sequential runner's records.
+
+    With several live episodes a call's rows are computed in a larger batch, whose kernels round
+    differently (~1e-7); in a closed loop that moves a pose by ~1e-8 m, flips a texel of a later frame
+    and then a decision of a policy that reads its images (docs/experiments.md), so there the episodes
+    are checked for what does not depend on rounding, and the batched calls themselves on fixed inputs
+    (test_call_batcher_answers_as_the_backend_alone)."""
+    policy = untrained_policy(arch, extra)
     tasks = [short("basic", "indoor", 2), short("noisy_subgoal", "outdoor", 1)]
     sequential = sequential_capped(PolicyAgent(policy, NavigationConfig(num_samples=2)), tasks)
+    agents, _, batcher = build_agents("tiny", 1, num_samples=2, policy=policy)
+    same_records(sequential, run_tasks_batched(agents, tasks, CONFIG, batcher=batcher, progress=False, max_steps=MAX_STEPS))
+
     agents, _, batcher = build_agents("tiny", 2, num_samples=2, policy=policy)
     batched = run_tasks_batched(agents, tasks, CONFIG, batcher=batcher, progress=False, max_steps=MAX_STEPS)
-    same_records(sequential, batched)
     assert batcher.queries > batcher.calls  # queries of several episodes were answered together
+    assert len(batched) == len(sequential)
+    for a, b in zip(sequential, batched):
+        assert [a[k] for k in ("task", "env", "episode", "seed", "start", "goal", "route")] == \
+            [b[k] for k in ("task", "env", "episode", "seed", "start", "goal", "route")]
+        assert np.allclose(a["trajectory"][:2], b["trajectory"][:2], rtol=0, atol=2e-3)  # the first decision
+        assert 1 <= b["steps"] <= MAX_STEPS
 
 
 def test_call_batcher_answers_as_the_backend_alone():
