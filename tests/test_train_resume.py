@@ -49,3 +49,37 @@ def test_resume_refuses_step_changing_overrides(tmp_path):
     assert main(["train", "--resume", str(run), "lr=0.5"]) == 2
     # A fresh run refuses a folder that already holds checkpoints.
     assert main(["train", "-c", str(write_yaml(tmp_path / "c.yaml", tiny_config("nomad", data))), "--run-dir", str(run)]) == 2
+
+
+@pytest.mark.slow
+def test_sigterm_saves_the_current_step_and_resume_continues(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from helpers.training import REPO
+    from strnet.training.loggers import read_metrics
+
+    # Batch 1 over ~100 samples: an epoch is long, so only the SIGTERM handler can save the step reached.
+    data = write_tiny_dataset(tmp_path, num_trajectories=6, length=40)
+    config = write_yaml(tmp_path / "nomad.yaml", tiny_config("nomad", data, batch_size=1, epochs=100, checkpoint_every=0))
+    run = tmp_path / "run"
+    env = {**os.environ, "PYTHONPATH": str(REPO / "src") + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    child = subprocess.Popen([sys.executable, "-m", "strnet.cli", "train", "-c", str(config), "--run-dir", str(run)],
+                             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 180
+        while not ((run / "metrics.csv").is_file() and any(r["split"] == "train" and r["step"] >= 3 for r in read_metrics(run))):
+            assert child.poll() is None and time.monotonic() < deadline, child.communicate()[0][-3000:]
+            time.sleep(0.2)
+        child.send_signal(signal.SIGTERM)
+        output = child.communicate(timeout=120)[0]
+    finally:
+        child.kill()
+    assert child.returncode == 130, output[-3000:]
+    saved = ckpt.load_checkpoint(run)["state"]["step"]
+    assert saved >= 3 and f"interrupted: saved step {saved}" in output, output[-3000:]
+    run_cli(["train", "--resume", str(run), "--stop-after", "1"])
+    assert ckpt.load_checkpoint(run)["state"]["step"] == saved + 1

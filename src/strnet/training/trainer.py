@@ -24,7 +24,9 @@ from __future__ import annotations
 
 import functools
 import math
+import signal
 import sys
+import threading
 import time
 from collections import defaultdict
 from contextlib import nullcontext
@@ -202,6 +204,21 @@ def _eval_subset(dataset, fraction: float, seed: int):
     count = max(1, math.ceil(fraction * len(dataset)))
     order = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(seed))
     return Subset(dataset, sorted(order[:count].tolist()))
+
+
+def _stop_on_sigterm() -> Callable[[], None]:
+    """Make SIGTERM (`kill`, `timeout`, a scheduler's pre-emption) stop training as Ctrl-C does: the
+    loop saves a checkpoint of the current step and the command exits with status 130. Returns the
+    function that puts the previous handler back. Signals can only be handled in the main thread;
+    elsewhere nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    return lambda: signal.signal(signal.SIGTERM, previous)
 
 
 def train(
@@ -383,6 +400,7 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
         evaluation.validate(step)
         window_time = time.perf_counter()
     interrupted = False
+    restore_sigterm = _stop_on_sigterm()
     try:
         while step < stop_step:
             epoch, start = divmod(step, steps_per_epoch)
@@ -432,6 +450,7 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
         interrupted = True
         raise
     finally:
+        restore_sigterm()  # a second SIGTERM during the save below ends the process; the save is atomic
         bar.close()
         if interrupted and not ctx.enabled and step > 0 and not (run_dir / ckpt.CHECKPOINTS_DIR / ckpt.checkpoint_name(step)).exists():
             state.save(run_dir, step, ctx, config, tc.keep_checkpoints)
