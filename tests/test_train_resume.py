@@ -3,16 +3,24 @@
 The run crosses an epoch boundary and resumes mid-epoch with dropout on, so the checkpoint must
 carry the sampler position, the per-sample draw generator, the global RNG (dropout), the optimiser,
 the schedule, the EMA and the objective's own module (the action probe of `aux_action_weight`).
+A run stopped by SIGTERM mid-epoch saves the step it reached and resumes from it.
 """
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
+import time
+
 import pytest
 
-from helpers.training import assert_resumed_equals_straight, run_cli, tiny_config, write_tiny_dataset, write_yaml
+from helpers.training import REPO, assert_resumed_equals_straight, run_cli, tiny_config, write_tiny_dataset, write_yaml
 
 from strnet.training import checkpoint as ckpt
 from strnet.training.config import RunConfig
+from strnet.training.loggers import read_metrics
 from strnet.training.trainer import train
 
 
@@ -53,15 +61,6 @@ def test_resume_refuses_step_changing_overrides(tmp_path):
 
 @pytest.mark.slow
 def test_sigterm_saves_the_current_step_and_resume_continues(tmp_path):
-    import os
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    from helpers.training import REPO
-    from strnet.training.loggers import read_metrics
-
     # Batch 1 over ~100 samples: an epoch is long, so only the SIGTERM handler can save the step reached.
     data = write_tiny_dataset(tmp_path, num_trajectories=6, length=40)
     config = write_yaml(tmp_path / "nomad.yaml", tiny_config("nomad", data, batch_size=1, epochs=100, checkpoint_every=0))
