@@ -103,9 +103,9 @@ def test_batched_policy_equals_sequential(arch, extra):
     batched = run_tasks_batched(agents, tasks, CONFIG, batcher=batcher, progress=False, max_steps=MAX_STEPS)
     assert batcher.queries > batcher.calls  # queries of several episodes were answered together
     assert len(batched) == len(sequential)
+    fixed = ("task", "env", "episode", "seed", "start", "goal", "route")
     for a, b in zip(sequential, batched):
-        assert [a[k] for k in ("task", "env", "episode", "seed", "start", "goal", "route")] == \
-            [b[k] for k in ("task", "env", "episode", "seed", "start", "goal", "route")]
+        assert [a[k] for k in fixed] == [b[k] for k in fixed]
         assert np.allclose(a["trajectory"][:2], b["trajectory"][:2], rtol=0, atol=2e-3)  # the first decision
         assert 1 <= b["steps"] <= MAX_STEPS
 

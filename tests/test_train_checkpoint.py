@@ -19,7 +19,7 @@ import time
 import pytest
 import torch
 
-from helpers.training import REPO, run_cli, tiny_config, write_tiny_dataset
+from helpers.training import run_cli, source_env, tiny_config, write_tiny_dataset
 
 from strnet.training import checkpoint as ckpt
 from strnet.training.config import RunConfig
@@ -61,7 +61,7 @@ def _check_latest(run_dir):
 @pytest.mark.slow
 def test_sigkill_never_leaves_an_unloadable_checkpoint(tmp_path):
     run_dir = tmp_path / "run"
-    env = {**os.environ, "PYTHONPATH": str(REPO / "src") + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    env = source_env()
     last = 0
     for delay in (0.0, 0.21, 0.47):
         child = subprocess.Popen([sys.executable, "-c", WRITER, str(run_dir)], env=env, stdout=subprocess.PIPE, text=True)

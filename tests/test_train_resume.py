@@ -8,7 +8,6 @@ A run stopped by SIGTERM mid-epoch saves the step it reached and resumes from it
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -16,7 +15,7 @@ import time
 
 import pytest
 
-from helpers.training import REPO, assert_resumed_equals_straight, run_cli, tiny_config, write_tiny_dataset, write_yaml
+from helpers.training import assert_resumed_equals_straight, run_cli, source_env, tiny_config, write_tiny_dataset, write_yaml
 
 from strnet.training import checkpoint as ckpt
 from strnet.training.config import RunConfig
@@ -65,9 +64,8 @@ def test_sigterm_saves_the_current_step_and_resume_continues(tmp_path):
     data = write_tiny_dataset(tmp_path, num_trajectories=6, length=40)
     config = write_yaml(tmp_path / "nomad.yaml", tiny_config("nomad", data, batch_size=1, epochs=100, checkpoint_every=0))
     run = tmp_path / "run"
-    env = {**os.environ, "PYTHONPATH": str(REPO / "src") + os.pathsep + os.environ.get("PYTHONPATH", "")}
     child = subprocess.Popen([sys.executable, "-m", "strnet.cli", "train", "-c", str(config), "--run-dir", str(run)],
-                             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                             env=source_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.monotonic() + 180
         while not ((run / "metrics.csv").is_file() and any(r["split"] == "train" and r["step"] >= 3 for r in read_metrics(run))):

@@ -64,10 +64,15 @@ def write_yaml(path: Path, mapping: dict[str, Any]) -> Path:
     return path
 
 
+def source_env() -> dict[str, str]:
+    """The environment of a child Python process that imports strnet from this checkout's src/."""
+    return {**os.environ, "PYTHONPATH": str(REPO / "src") + os.pathsep + os.environ.get("PYTHONPATH", "")}
+
+
 def run_cli(args: list[str], cwd: Path | None = None, launcher: list[str] | None = None, timeout: float = 240) -> subprocess.CompletedProcess:
     """Run `python -m strnet.cli ARGS` (or under `launcher`, e.g. torchrun); fail with its output."""
     command = (launcher or [sys.executable]) + ["-m", "strnet.cli", *args]
-    env = {**os.environ, "PYTHONPATH": str(REPO / "src") + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    env = source_env()
     result = subprocess.run(command, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
     if result.returncode != 0:
         raise AssertionError(f"{' '.join(command)} exited {result.returncode}\nstdout:\n{result.stdout[-4000:]}\nstderr:\n{result.stderr[-4000:]}")
