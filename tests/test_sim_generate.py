@@ -8,7 +8,7 @@ import yaml
 from PIL import Image
 
 from strnet.cli import main
-from strnet.sim.datagen import GenerateConfig, split_by_scene
+from strnet.sim.datagen import GenerateConfig, excursion_free_segments, split_by_scene
 from strnet.sim.topomap import read_topomap
 
 
@@ -85,3 +85,47 @@ def test_split_by_scene_holds_out_whole_scenes():
     assert abs(len(test) - 0.25 * len(results)) <= 2  # within one scene of the fraction
     assert split_by_scene(results, 0.25, seed=0) == (train, test)  # seeded
     assert split_by_scene(results, 0.0, seed=0) == (sorted(r["traj"] for r in results), [])
+
+
+def test_excursion_free_segments_cut_before_and_keep_history():
+    flags = np.zeros(30, dtype=bool)
+    flags[5:9] = True  # commands 5..8: frames 6..9 are reached by the excursion, frame 9 starts the recovery
+    flags[20:22] = True
+    assert excursion_free_segments(flags, history=3) == [(0, 6), (6, 21), (19, 31)]
+    assert excursion_free_segments(flags, history=0) == [(0, 6), (9, 21), (22, 31)]
+    assert excursion_free_segments(np.zeros(10, dtype=bool), history=3) == [(0, 11)]
+
+
+def _excursion_steps(data: dict) -> np.ndarray:
+    """Per step: does it match an excursion command (0.6 max_v, +-0.7 max_w, no noise) to 1e-6?"""
+    turn = np.abs((np.diff(data["yaw"]) + np.pi) % (2 * np.pi) - np.pi)
+    length = np.linalg.norm(np.diff(data["position"], axis=0), axis=1)
+    chord = 2 * 0.3 / 0.7 * np.sin(0.7 * 0.25 / 2)  # arc of radius v / w over one control step (0.25 s)
+    return (np.abs(turn - 0.7 * 0.25) < 1e-6) & (np.abs(length - chord) < 1e-6)
+
+
+def test_split_excursions_keeps_every_label_on_the_expert(tmp_path):
+    args = ["--scenes", "2", "--min-length", "4", "--max-length", "8", "--image-size", "32", "32",
+            "--excursion-prob", "0.1", "--test-fraction", "0", "--no-progress"]
+    assert main(["sim", "generate", "--out", str(tmp_path / "kept"), *args]) == 0
+    assert main(["sim", "generate", "--out", str(tmp_path / "split"), "--split-excursions", *args]) == 0
+    read = lambda root, name: pickle.loads((root / "strnet_sim" / name / "traj_data.pkl").read_bytes())  # noqa: E731
+    kept_names = (tmp_path / "kept" / "splits" / "strnet_sim" / "train" / "traj_names.txt").read_text().split()
+    split_names = (tmp_path / "split" / "splits" / "strnet_sim" / "train" / "traj_names.txt").read_text().split()
+    kept = {n: read(tmp_path / "kept", n) for n in kept_names}
+    assert sum(_excursion_steps(d).sum() for d in kept.values()) >= 4  # the unsplit drives contain excursions
+    recoveries = [n for n in split_names if n.count("_") == 3]
+    assert recoveries  # <family>_<seed>_<route>_<excursion>
+    for name in split_names:
+        data = read(tmp_path / "split", name)
+        drive = kept[name if name.count("_") == 2 else name.rsplit("_", 1)[0]]
+        # every trajectory is a contiguous slice of its drive (the same frames and poses) ...
+        starts = np.flatnonzero(np.all(drive["position"] == data["position"][0], axis=1))
+        assert len(starts) == 1
+        s = int(starts[0])
+        np.testing.assert_array_equal(drive["position"][s : s + len(data["position"])], data["position"])
+        # ... whose steps after the recovery's history never follow an excursion command
+        history = 3 if name in recoveries else 0
+        assert not _excursion_steps(data)[history:].any(), name
+    manifest = yaml.safe_load((tmp_path / "split" / "strnet_sim" / "sim_dataset.yaml").read_text())
+    assert manifest["split_excursions"] is True and manifest["outcomes"]["excursion"] >= 1

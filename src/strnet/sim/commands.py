@@ -28,6 +28,11 @@ def register(subparsers) -> None:
     g.add_argument("--v-noise", type=float, default=0.05, help="std of added forward speed noise (m/s)")
     g.add_argument("--w-noise", type=float, default=0.15, help="std of added turn rate noise (rad/s)")
     g.add_argument("--excursion-prob", type=float, default=0.02, help="per-step chance of a deliberate excursion")
+    g.add_argument("--split-excursions", action="store_true",
+                   help="cut drives at each excursion so that no label contains one; recoveries become trajectories")
+    g.add_argument("--recovery-context", type=int, default=3,
+                   help="with --split-excursions: frames kept before each recovery as its history "
+                        "(context_size * waypoint_spacing of the training config)")
     g.add_argument("--workers", type=int, default=1, help="processes (one MiniWorld renderer each)")
     g.add_argument("--no-progress", action="store_true")
     g.add_argument("--overwrite", action="store_true",
@@ -57,6 +62,7 @@ def run_generate(args) -> int:
         trajs_per_scene=args.trajs_per_scene, branches=args.branches, min_length=args.min_length, max_length=args.max_length,
         image_size=tuple(args.image_size), test_fraction=args.test_fraction,
         noise=NoiseConfig(v_std=args.v_noise, w_std=args.w_noise, excursion_prob=args.excursion_prob), workers=args.workers,
+        split_excursions=args.split_excursions, recovery_context=args.recovery_context,
     )
     summary = generate_dataset(config, progress=not args.no_progress)
     print(f"wrote {summary['trajectories']} trajectories ({summary['frames']} frames; train {summary['train']}, "

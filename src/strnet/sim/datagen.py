@@ -11,7 +11,15 @@ different actions and only the goal tells them apart. Output layout:
     OUT/data_config.yaml      <name>: {metric_waypoint_spacing: mean distance between consecutive frames}
     OUT/<name>/sim_dataset.yaml   how the data was made (families, seeds, robot, image size, counts)
 
-A trajectory ends at the goal, at its first collision (frames before it are kept) or when stuck. Each
+A trajectory ends at the goal, at its first collision (frames before it are kept) or when stuck.
+
+With `split_excursions`, no label contains a deliberate excursion: a drive is cut where each excursion
+begins (that frame ends the trajectory before it) and a new trajectory starts `recovery_context` frames
+before the expert takes over again, so those frames serve only as the recovery's history (a sample's
+current frame needs context_size * waypoint_spacing frames before it) and every action and distance
+label follows the expert. Without it, the frames before an excursion are labelled with the excursion's
+random turn (about a quarter of all samples at the default excursion rate). Recovery trajectories are
+named `<traj>_<s>` for the s-th excursion of drive `<traj>`. Each
 trajectory is written into a hidden temporary folder (`.<traj>.partial`) and renamed into place when
 complete, so an interrupted run never leaves a partial trajectory under its final name.
 """
@@ -48,6 +56,8 @@ class GenerateConfig:
     noise: NoiseConfig = field(default_factory=lambda: NoiseConfig(v_std=0.05, w_std=0.15, excursion_prob=0.02))
     min_frames: int = 12
     workers: int = 1
+    split_excursions: bool = False
+    recovery_context: int = 3
 
     def __post_init__(self) -> None:
         from strnet.sim.scenes import SCENE_FAMILIES
@@ -67,14 +77,38 @@ class GenerateConfig:
             raise ValueError(f"route lengths must satisfy 0 < min < max, got {self.min_length}, {self.max_length}")
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1, got {self.workers}")
+        if self.recovery_context < 0:
+            raise ValueError(f"recovery_context must be >= 0, got {self.recovery_context}")
         if not self.name or "/" in self.name:
             raise ValueError(f"dataset name must be a plain folder name, got {self.name!r}")
 
 
+def excursion_free_segments(excursion: np.ndarray, history: int) -> list[tuple[int, int]]:
+    """Frame ranges [start, end) of a drive whose labels contain no excursion step.
+
+    `excursion[j]` tells whether the command issued at frame j (which led to frame j + 1) was an
+    excursion's; the drive has len(excursion) + 1 frames. A run of excursion commands a .. b-1 ends the
+    segment before it at frame a (included) and starts the next at max(b - history, 0), so that the
+    `history` frames before the expert takes over at frame b are kept as context.
+    """
+    excursion = np.asarray(excursion, dtype=bool)
+    n_frames = len(excursion) + 1
+    segments, start, j = [], 0, 0
+    while j < len(excursion):
+        if not excursion[j]:
+            j += 1
+            continue
+        a = j
+        while j < len(excursion) and excursion[j]:
+            j += 1
+        segments.append((start, a + 1))
+        start = max(j - history, 0)
+    segments.append((start, n_frames))
+    return segments
+
+
 def _run_scenes(config: GenerateConfig, scene_indices: list[int]) -> list[dict]:
     """Generate the trajectories of some scenes in this process; returns one summary per trajectory."""
-    from PIL import Image
-
     from strnet.sim.env import NavSim, SimConfig
     from strnet.sim.expert import ExpertDriver
     from strnet.sim.routes import sample_route, sample_route_from
@@ -101,6 +135,7 @@ def _run_scenes(config: GenerateConfig, scene_indices: list[int]) -> list[dict]:
                 continue
             frames = [sim.reset(route.start)]
             poses = [sim.pose.copy()]
+            excursion: list[bool] = []  # per command: was it an excursion's
             driver = ExpertDriver(route.field, robot, config.noise, rng=rng)
             max_steps = int(4 * route.length / robot.max_v * robot.frame_rate) + 40
             outcome = "timeout"
@@ -112,29 +147,43 @@ def _run_scenes(config: GenerateConfig, scene_indices: list[int]) -> list[dict]:
                     break
                 frames.append(frame)
                 poses.append(step.pose.copy())
+                excursion.append(driver.last_was_excursion)
                 if np.linalg.norm(step.pose[:2] - route.goal[:2]) < 0.3:
                     outcome = "goal"
                     break
                 if step.stuck:
                     outcome = "stuck"
                     break
-            if len(frames) < config.min_frames:
-                continue
-            traj = f"{family}_{seed:06d}_{k}"
-            partial = root / f".{traj}.partial"
-            if partial.exists():
-                shutil.rmtree(partial)
-            partial.mkdir(parents=True)
-            for j, frame in enumerate(frames):
-                Image.fromarray(frame).save(partial / f"{j}.jpg", quality=95)
             poses = np.stack(poses)
-            with open(partial / "traj_data.pkl", "wb") as f:
-                pickle.dump({"position": poses[:, :2].astype(np.float64), "yaw": poses[:, 2].astype(np.float64)}, f)
-            replace_dir(partial, root / traj)  # an earlier dataset's trajectory is replaced as a whole
-            steps = np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1)
-            results.append({"traj": traj, "scene": f"{family}_{seed:06d}", "frames": len(frames), "distance_sum": float(steps.sum()),
-                            "intervals": len(steps), "outcome": outcome, "excursions": driver.excursions})
+            segments = (excursion_free_segments(np.array(excursion), config.recovery_context)
+                        if config.split_excursions else [(0, len(frames))])
+            base = f"{family}_{seed:06d}_{k}"
+            for s, (first, end) in enumerate(segments):
+                if end - first < config.min_frames:
+                    continue
+                traj = base if s == 0 else f"{base}_{s}"
+                _write_trajectory(root, traj, frames[first:end], poses[first:end])
+                steps = np.linalg.norm(np.diff(poses[first:end, :2], axis=0), axis=1)
+                results.append({"traj": traj, "scene": f"{family}_{seed:06d}", "frames": end - first,
+                                "distance_sum": float(steps.sum()), "intervals": len(steps),
+                                "outcome": outcome if s == len(segments) - 1 else "excursion",
+                                "excursions": driver.excursions if s == 0 else 0})
     return results
+
+
+def _write_trajectory(root: Path, traj: str, frames: list[np.ndarray], poses: np.ndarray) -> None:
+    """Frames as JPEGs and poses as traj_data.pkl, written in a hidden folder and renamed into place."""
+    from PIL import Image
+
+    partial = root / f".{traj}.partial"
+    if partial.exists():
+        shutil.rmtree(partial)
+    partial.mkdir(parents=True)
+    for j, frame in enumerate(frames):
+        Image.fromarray(frame).save(partial / f"{j}.jpg", quality=95)
+    with open(partial / "traj_data.pkl", "wb") as f:
+        pickle.dump({"position": poses[:, :2].astype(np.float64), "yaw": poses[:, 2].astype(np.float64)}, f)
+    replace_dir(partial, root / traj)  # an earlier dataset's trajectory is replaced as a whole
 
 
 def _worker(payload: tuple[GenerateConfig, list[int]]) -> list[dict]:
@@ -202,7 +251,8 @@ def generate_dataset(config: GenerateConfig, progress: bool = True) -> dict:
 
     from strnet.sim.env import SimConfig
 
-    outcomes = {k: sum(1 for r in results if r["outcome"] == k) for k in ("goal", "collision", "stuck", "timeout")}
+    kinds = ("goal", "collision", "stuck", "timeout") + (("excursion",) if config.split_excursions else ())
+    outcomes = {k: sum(1 for r in results if r["outcome"] == k) for k in kinds}
     summary = {
         "name": config.name,
         "trajectories": len(results),
@@ -213,6 +263,8 @@ def generate_dataset(config: GenerateConfig, progress: bool = True) -> dict:
         "outcomes": outcomes,
         "excursions": sum(r["excursions"] for r in results),
         "branches": config.branches,
+        "split_excursions": config.split_excursions,
+        "recovery_context": config.recovery_context,
         "families": list(config.families),
         "scene_seeds": [config.seed_start, config.seed_start + config.scenes - 1],
         "image_size": list(config.image_size),

@@ -124,6 +124,11 @@ class ExpertDriver:
         self.excursion_left = 0
         self.excursion_w = 0.0
         self.excursions = 0
+        self.last_was_excursion = False  # whether the latest command was a deliberate excursion's
+
+    def command(self, pose: np.ndarray) -> tuple[float, float]:
+        v, w, self.last_was_excursion = self._command(pose)
+        return v, w
 
     def plan(self, pose: np.ndarray) -> np.ndarray:
         self.follower = PurePursuit(self.field.path(pose[:2]), self.robot, self.pursuit)
@@ -134,11 +139,11 @@ class ExpertDriver:
         grid = self.field.grid
         return bool(grid.world.clearance(ahead[None, :2])[0] >= grid.inflation)
 
-    def command(self, pose: np.ndarray) -> tuple[float, float]:
+    def _command(self, pose: np.ndarray) -> tuple[float, float, bool]:
         if self.excursion_left > 0:
             self.excursion_left -= 1
             if self.excursion_left > 0 and self._excursion_safe(pose):
-                return 0.6 * self.robot.max_v, self.excursion_w
+                return 0.6 * self.robot.max_v, self.excursion_w, True
             # Recovery: a fresh plan from wherever the excursion ended (or was cut short near an obstacle).
             self.excursion_left = 0
             self.plan(pose)
@@ -147,14 +152,14 @@ class ExpertDriver:
             self.excursion_left = int(self.rng.integers(lo, hi + 1))
             self.excursion_w = float(self.rng.choice([-1.0, 1.0]) * self.noise.excursion_turn * self.robot.max_w)
             self.excursions += 1
-            return 0.6 * self.robot.max_v, self.excursion_w
+            return 0.6 * self.robot.max_v, self.excursion_w, True
         if self.follower is None:
             self.plan(pose)
         v, w = self.follower.command(pose)
         if self.noise.v_std or self.noise.w_std:
             v += self.noise.v_std * self.rng.standard_normal()
             w += self.noise.w_std * self.rng.standard_normal()
-        return float(v), float(w)
+        return float(v), float(w), False
 
 
 def path_heading(path: np.ndarray, at_end: bool) -> float:
