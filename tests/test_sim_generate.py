@@ -129,3 +129,5 @@ def test_split_excursions_keeps_every_label_on_the_expert(tmp_path):
         assert not _excursion_steps(data)[history:].any(), name
     manifest = yaml.safe_load((tmp_path / "split" / "strnet_sim" / "sim_dataset.yaml").read_text())
     assert manifest["split_excursions"] is True and manifest["outcomes"]["excursion"] >= 1
+    kept_manifest = yaml.safe_load((tmp_path / "kept" / "strnet_sim" / "sim_dataset.yaml").read_text())
+    assert manifest["excursions"] == kept_manifest["excursions"]  # the same drives, each excursion counted once

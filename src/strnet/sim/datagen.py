@@ -158,6 +158,7 @@ def _run_scenes(config: GenerateConfig, scene_indices: list[int]) -> list[dict]:
             segments = (excursion_free_segments(np.array(excursion), config.recovery_context)
                         if config.split_excursions else [(0, len(frames))])
             base = f"{family}_{seed:06d}_{k}"
+            excursions = driver.excursions  # counted once, on the first trajectory kept
             for s, (first, end) in enumerate(segments):
                 if end - first < config.min_frames:
                     continue
@@ -167,7 +168,8 @@ def _run_scenes(config: GenerateConfig, scene_indices: list[int]) -> list[dict]:
                 results.append({"traj": traj, "scene": f"{family}_{seed:06d}", "frames": end - first,
                                 "distance_sum": float(steps.sum()), "intervals": len(steps),
                                 "outcome": outcome if s == len(segments) - 1 else "excursion",
-                                "excursions": driver.excursions if s == 0 else 0})
+                                "excursions": excursions})
+                excursions = 0
     return results
 
 
