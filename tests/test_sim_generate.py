@@ -9,6 +9,8 @@ from PIL import Image
 
 from strnet.cli import main
 from strnet.sim.datagen import GenerateConfig, excursion_free_segments, split_by_scene
+from strnet.sim.expert import NoiseConfig
+from strnet.sim.robot import SIMULATED_ROBOT
 from strnet.sim.topomap import read_topomap
 
 
@@ -97,11 +99,13 @@ def test_excursion_free_segments_cut_before_and_keep_history():
 
 
 def _excursion_steps(data: dict) -> np.ndarray:
-    """Per step: does it match an excursion command (0.6 max_v, +-0.7 max_w, no noise) to 1e-6?"""
+    """Per step: does it match an excursion command (0.6 max_v, +-excursion_turn max_w, no noise) to 1e-6?"""
+    robot = SIMULATED_ROBOT  # the robot that drove the data
+    v, w = 0.6 * robot.max_v, NoiseConfig().excursion_turn * robot.max_w
     turn = np.abs((np.diff(data["yaw"]) + np.pi) % (2 * np.pi) - np.pi)
     length = np.linalg.norm(np.diff(data["position"], axis=0), axis=1)
-    chord = 2 * 0.3 / 0.7 * np.sin(0.7 * 0.25 / 2)  # arc of radius v / w over one control step (0.25 s)
-    return (np.abs(turn - 0.7 * 0.25) < 1e-6) & (np.abs(length - chord) < 1e-6)
+    chord = 2 * v / w * np.sin(w * robot.dt / 2)  # arc of radius v / w over one control step
+    return (np.abs(turn - w * robot.dt) < 1e-6) & (np.abs(length - chord) < 1e-6)
 
 
 def test_split_excursions_keeps_every_label_on_the_expert(tmp_path):
