@@ -109,24 +109,31 @@ class Episode:
 
 def make_episode(task: TaskSpec, index: int, sim_config) -> Episode:
     """Build episode `index` of `task` for a `strnet.sim.env.SimConfig` (robot size, planner grid)."""
+    for attempt in range(MAX_ATTEMPTS):
+        episode = episode_in_scene(task, index, eval_scene_seed(task.route_block, task.env, index, attempt), sim_config)
+        if episode is not None:
+            return episode
+    raise RuntimeError(f"{task.label} episode {index}: no route of {task.min_length}-{task.max_length} m in {MAX_ATTEMPTS} scenes")
+
+
+def episode_in_scene(task: TaskSpec, index: int, seed: int, sim_config) -> Episode | None:
+    """The episode of `task` in the scene of `seed` (its family's), or None when the scene has no route of
+    the task's length. `make_episode` calls it with evaluation seeds; `strnet sim dagger` with data seeds."""
     from strnet.sim.collision import CollisionWorld
     from strnet.sim.planner import OccupancyGrid
     from strnet.sim.routes import sample_route, topomap_nodes
     from strnet.sim.scenes import build_scene
 
-    for attempt in range(MAX_ATTEMPTS):
-        seed = eval_scene_seed(task.route_block, task.env, index, attempt)
-        layout = build_scene(task.family, seed)
-        grid = OccupancyGrid(layout, CollisionWorld.from_layout(layout), sim_config.robot.radius, sim_config.planner)
-        route = sample_route(grid, np.random.default_rng([seed, 7]), task.min_length, task.max_length)
-        if route is None:
-            continue
-        robot = sim_config.robot
-        seconds = max(task.min_time_s, task.time_factor * route.length / robot.max_v)
-        return Episode(
-            task=task, index=index, seed=seed, layout=layout, start=route.start, goal=route.goal,
-            route=route.path, shortest_path=route.length,
-            nodes=topomap_nodes(route.path, task.node_spacing, goal_yaw=float(route.goal[2])),
-            max_steps=int(math.ceil(seconds * robot.frame_rate)), grid=grid, field=route.field,
-        )
-    raise RuntimeError(f"{task.label} episode {index}: no route of {task.min_length}-{task.max_length} m in {MAX_ATTEMPTS} scenes")
+    layout = build_scene(task.family, seed)
+    grid = OccupancyGrid(layout, CollisionWorld.from_layout(layout), sim_config.robot.radius, sim_config.planner)
+    route = sample_route(grid, np.random.default_rng([seed, 7]), task.min_length, task.max_length)
+    if route is None:
+        return None
+    robot = sim_config.robot
+    seconds = max(task.min_time_s, task.time_factor * route.length / robot.max_v)
+    return Episode(
+        task=task, index=index, seed=seed, layout=layout, start=route.start, goal=route.goal,
+        route=route.path, shortest_path=route.length,
+        nodes=topomap_nodes(route.path, task.node_spacing, goal_yaw=float(route.goal[2])),
+        max_steps=int(math.ceil(seconds * robot.frame_rate)), grid=grid, field=route.field,
+    )

@@ -1,4 +1,5 @@
-"""`strnet sim generate` (GNM datasets from the expert) and `strnet sim topomap` (evaluation maps)."""
+"""`strnet sim generate` (GNM datasets from the expert), `strnet sim dagger` (the expert's labels from a policy's
+states) and `strnet sim topomap` (evaluation maps)."""
 
 from __future__ import annotations
 
@@ -39,6 +40,33 @@ def register(subparsers) -> None:
                    help="write into an existing non-empty dataset folder OUT/NAME, replacing its trajectories")
     g.set_defaults(func=run_generate)
 
+    d = sub.add_parser("dagger", help="a GNM dataset of the expert taking over from the states a trained policy drives into",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    d.add_argument("--policy", required=True, help="checkpoint (file or run folder) of the policy that drives")
+    d.add_argument("--out", required=True, type=Path)
+    d.add_argument("--scenes", required=True, type=int, help="number of scenes (seeds seed-start ...), one policy drive each")
+    d.add_argument("--name", default="strnet_dagger", help="dataset name (folder and data_config key)")
+    d.add_argument("--families", nargs="+", default=["indoor", "outdoor"], choices=["indoor", "outdoor"],
+                   help="scene families (basic-task routes), used in turn")
+    d.add_argument("--seed-start", type=int, default=500_000,
+                   help="first scene seed; data seeds are [0, 1000000), away from sim generate's by default")
+    d.add_argument("--image-size", nargs=2, type=int, default=[96, 96], metavar=("W", "H"))
+    d.add_argument("--num-samples", type=int, default=4, help="the policy's action samples per step")
+    d.add_argument("--localisation", default="learned", choices=["learned", "oracle"],
+                   help="the policy's closest node: its distance head (as deployed) or the simulator's pose")
+    d.add_argument("--takeover-every", type=int, default=8, help="policy steps between the expert's take-overs")
+    d.add_argument("--context", type=int, default=3,
+                   help="policy frames kept before each take-over as history (context_size * waypoint_spacing)")
+    d.add_argument("--max-policy-steps", type=int, default=240, help="the policy's drive ends after this many steps")
+    d.add_argument("--test-fraction", type=float, default=0.0)
+    d.add_argument("--v-noise", type=float, default=0.05, help="std of the expert's added forward speed noise (m/s)")
+    d.add_argument("--w-noise", type=float, default=0.15, help="std of the expert's added turn rate noise (rad/s)")
+    d.add_argument("--workers", type=int, default=1, help="processes (one renderer and one policy each)")
+    d.add_argument("--no-progress", action="store_true")
+    d.add_argument("--overwrite", action="store_true",
+                   help="write into an existing non-empty dataset folder OUT/NAME, replacing its trajectories")
+    d.set_defaults(func=run_dagger)
+
     t = sub.add_parser("topomap", help="write the topological maps of evaluation episodes",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     t.add_argument("--out", required=True, type=Path)
@@ -68,6 +96,31 @@ def run_generate(args) -> int:
     print(f"wrote {summary['trajectories']} trajectories ({summary['frames']} frames; train {summary['train']}, "
           f"test {summary['test']}) to {args.out / args.name}; metric_waypoint_spacing "
           f"{summary['metric_waypoint_spacing']:.4f} m; outcomes {summary['outcomes']}")
+    return 0
+
+
+def run_dagger(args) -> int:
+    from strnet.outputs import refuse_existing
+
+    refuse_existing(args.out / args.name, args.overwrite, "pass --overwrite to replace its trajectories")
+    from strnet.sim.dagger import DaggerConfig, collect_dagger
+    from strnet.sim.expert import NoiseConfig
+
+    config = DaggerConfig(
+        policy=str(args.policy), out=str(args.out), scenes=args.scenes, name=args.name, families=tuple(args.families),
+        seed_start=args.seed_start, image_size=tuple(args.image_size), num_samples=args.num_samples,
+        localisation=args.localisation, takeover_every=args.takeover_every, context=args.context,
+        max_policy_steps=args.max_policy_steps, test_fraction=args.test_fraction,
+        noise=NoiseConfig(v_std=args.v_noise, w_std=args.w_noise), workers=args.workers,
+    )
+    from strnet.evaluation.bench_command import load_navigation_policy
+
+    load_navigation_policy(config.policy, None, "cpu")  # a clear error before any worker starts
+    summary = collect_dagger(config, progress=not args.no_progress)
+    print(f"wrote {summary['trajectories']} trajectories ({summary['frames']} frames; train {summary['train']}, "
+          f"test {summary['test']}) to {args.out / args.name} from {summary['policy_drives']} policy drives "
+          f"({summary['policy_steps']} steps; outcomes {summary['policy_outcomes']}); metric_waypoint_spacing "
+          f"{summary['metric_waypoint_spacing']:.4f} m")
     return 0
 
 

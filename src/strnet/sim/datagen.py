@@ -133,28 +133,9 @@ def _run_scenes(config: GenerateConfig, scene_indices: list[int]) -> list[dict]:
                 route = sample_route_from(sim.grid, rng, start, config.min_length, config.max_length)
             if route is None:
                 continue
-            frames = [sim.reset(route.start)]
-            poses = [sim.pose.copy()]
-            excursion: list[bool] = []  # per command: was it an excursion's
             driver = ExpertDriver(route.field, robot, config.noise, rng=rng)
             max_steps = int(4 * route.length / robot.max_v * robot.frame_rate) + 40
-            outcome = "timeout"
-            for _ in range(max_steps):
-                v, w = driver.command(sim.pose)
-                frame, step = sim.step(v, w)
-                if step.in_contact:
-                    outcome = "collision"
-                    break
-                frames.append(frame)
-                poses.append(step.pose.copy())
-                excursion.append(driver.last_was_excursion)
-                if np.linalg.norm(step.pose[:2] - route.goal[:2]) < 0.3:
-                    outcome = "goal"
-                    break
-                if step.stuck:
-                    outcome = "stuck"
-                    break
-            poses = np.stack(poses)
+            frames, poses, excursion, outcome = drive_expert(sim, driver, route.goal, max_steps, sim.reset(route.start))
             segments = (excursion_free_segments(np.array(excursion), config.recovery_context)
                         if config.split_excursions else [(0, len(frames))])
             base = f"{family}_{seed:06d}_{k}"
@@ -171,6 +152,32 @@ def _run_scenes(config: GenerateConfig, scene_indices: list[int]) -> list[dict]:
                                 "excursions": excursions})
                 excursions = 0
     return results
+
+
+def drive_expert(sim, driver, goal: np.ndarray, max_steps: int, first_frame: np.ndarray
+                 ) -> tuple[list[np.ndarray], np.ndarray, list[bool], str]:
+    """Let `driver` (an `ExpertDriver`) drive the simulator from its current pose, whose frame is
+    `first_frame`, until the goal (within 0.3 m), the first collision (that frame is dropped), stuck or
+    `max_steps`. -> (frames, (N, 3) poses, per command whether it was an excursion's, outcome)."""
+    frames, poses = [first_frame], [sim.pose.copy()]
+    excursion: list[bool] = []
+    outcome = "timeout"
+    for _ in range(max_steps):
+        v, w = driver.command(sim.pose)
+        frame, step = sim.step(v, w)
+        if step.in_contact:
+            outcome = "collision"
+            break
+        frames.append(frame)
+        poses.append(step.pose.copy())
+        excursion.append(driver.last_was_excursion)
+        if np.linalg.norm(step.pose[:2] - goal[:2]) < 0.3:
+            outcome = "goal"
+            break
+        if step.stuck:
+            outcome = "stuck"
+            break
+    return frames, np.stack(poses), excursion, outcome
 
 
 def _write_trajectory(root: Path, traj: str, frames: list[np.ndarray], poses: np.ndarray) -> None:
@@ -213,6 +220,28 @@ def split_by_scene(results: list[dict], test_fraction: float, seed: int) -> tupl
     return sorted(r["traj"] for r in results if r["traj"] not in held), sorted(test)
 
 
+def waypoint_spacing(results: list[dict]) -> float:
+    """Mean distance (m) between consecutive frames over trajectory summaries (their distance_sum, intervals)."""
+    return sum(r["distance_sum"] for r in results) / max(sum(r["intervals"] for r in results), 1)
+
+
+def write_dataset_index(out: Path, name: str, results: list[dict], test_fraction: float, seed: int) -> tuple[list[str], list[str]]:
+    """Write the split files OUT/splits/NAME/{train,test}/traj_names.txt (`split_by_scene`) and NAME's
+    metric_waypoint_spacing into OUT/data_config.yaml (other datasets' entries kept). -> (train, test)."""
+    import yaml
+
+    train, test = split_by_scene(results, test_fraction, seed=seed)
+    for split, items in (("train", train), ("test", test)):
+        folder = out / "splits" / name / split
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "traj_names.txt").write_text("".join(f"{t}\n" for t in items))
+    config_path = out / "data_config.yaml"
+    data_config = (yaml.safe_load(config_path.read_text()) if config_path.exists() else {}) or {}
+    data_config[name] = {"metric_waypoint_spacing": float(round(waypoint_spacing(results), 6))}
+    config_path.write_text(yaml.safe_dump(data_config, sort_keys=True))
+    return train, test
+
+
 def generate_dataset(config: GenerateConfig, progress: bool = True) -> dict:
     """Write the dataset; returns its summary (trajectories, frames, metric_waypoint_spacing, outcomes)."""
     import yaml
@@ -237,19 +266,8 @@ def generate_dataset(config: GenerateConfig, progress: bool = True) -> dict:
     if not results:
         raise RuntimeError(f"generate produced no trajectories in {config.scenes} scenes; lower --min-length")
     results.sort(key=lambda r: r["traj"])
-    spacing = sum(r["distance_sum"] for r in results) / max(sum(r["intervals"] for r in results), 1)
-
-    train, test = split_by_scene(results, config.test_fraction, seed=config.seed_start)
-    for split, items in (("train", train), ("test", test)):
-        folder = out / "splits" / config.name / split
-        folder.mkdir(parents=True, exist_ok=True)
-        (folder / "traj_names.txt").write_text("".join(f"{t}\n" for t in items))
-
-    config_path = out / "data_config.yaml"
-    data_config = yaml.safe_load(config_path.read_text()) if config_path.exists() else {}
-    data_config = data_config or {}
-    data_config[config.name] = {"metric_waypoint_spacing": float(round(spacing, 6))}
-    config_path.write_text(yaml.safe_dump(data_config, sort_keys=True))
+    train, test = write_dataset_index(out, config.name, results, config.test_fraction, seed=config.seed_start)
+    spacing = waypoint_spacing(results)
 
     from strnet.sim.env import SimConfig
 

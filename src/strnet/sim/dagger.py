@@ -1,0 +1,216 @@
+"""Training data from the states a learned policy visits (DAgger; Ross, Gordon and Bagnell 2011).
+
+A policy trained on the expert's drives sees, in closed loop, states the expert never visited (it drifts
+off the route, faces walls, misses turns), and nothing in its data says how to recover from them.
+`strnet sim dagger` collects exactly that: in each scene (data seeds only, never an evaluation scene) the
+policy drives a `basic`-task episode as `strnet bench` runs it (the deployment Navigator over the route's
+topological map); then, from every `takeover_every`-th pose it visited (counted back from its last, so the
+state where it failed is always one), the noise-free-planned expert of `strnet sim generate` (command
+noise, no excursions) drives on to the goal. Each take-over becomes one GNM trajectory: the policy's last
+`context` frames before the take-over (history only, as in `--split-excursions`), then the expert's
+drive, so that every action and distance label is the expert's, from a state the policy reached.
+
+The output is a dataset of its own (OUT/NAME, OUT/splits/NAME, NAME's entry in OUT/data_config.yaml and
+OUT/NAME/sim_dataset.yaml); train on it beside the expert data by adding it to the training config's
+`datasets:` (its `weight` sets how often it is drawn).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from strnet.sim.expert import NoiseConfig
+from strnet.sim.seeds import check_data_seed
+
+
+@dataclass(frozen=True)
+class DaggerConfig:
+    """What to collect; validated before a policy loads or a scene renders."""
+
+    policy: str
+    out: str
+    scenes: int
+    name: str = "strnet_dagger"
+    families: tuple[str, ...] = ("indoor", "outdoor")
+    seed_start: int = 500_000
+    image_size: tuple[int, int] = (96, 96)
+    num_samples: int = 4
+    localisation: str = "learned"
+    takeover_every: int = 8
+    context: int = 3
+    max_policy_steps: int = 240
+    test_fraction: float = 0.0
+    noise: NoiseConfig = field(default_factory=lambda: NoiseConfig(v_std=0.05, w_std=0.15))
+    min_frames: int = 12
+    workers: int = 1
+
+    def __post_init__(self) -> None:
+        from strnet.evaluation.policy_agent import LOCALISATION_MODES
+        from strnet.evaluation.tasks import ENVIRONMENTS
+
+        for family in self.families:
+            if family not in ENVIRONMENTS:
+                raise ValueError(f"dagger families must be task environments {ENVIRONMENTS}, got {family!r}")
+        if self.scenes < 1:
+            raise ValueError(f"dagger needs scenes >= 1, got {self.scenes}")
+        check_data_seed(self.seed_start)
+        check_data_seed(self.seed_start + self.scenes - 1)
+        if self.localisation not in LOCALISATION_MODES:
+            raise ValueError(f"dagger localisation must be one of {LOCALISATION_MODES}, got {self.localisation!r}")
+        for key in ("num_samples", "takeover_every", "max_policy_steps", "min_frames", "workers"):
+            if getattr(self, key) < 1:
+                raise ValueError(f"dagger {key} must be >= 1, got {getattr(self, key)}")
+        if self.context < 0:
+            raise ValueError(f"dagger context must be >= 0, got {self.context}")
+        if self.noise.excursion_prob > 0:
+            raise ValueError("dagger labels follow the expert: its noise must have excursion_prob 0")
+        if not 0 <= self.test_fraction < 1:
+            raise ValueError(f"test_fraction must be in [0, 1), got {self.test_fraction}")
+        if not self.name or "/" in self.name:
+            raise ValueError(f"dataset name must be a plain folder name, got {self.name!r}")
+
+
+def takeover_steps(policy_steps: int, every: int, context: int) -> list[int]:
+    """Frame indices at which the expert takes over a policy drive of `policy_steps` commands (frames
+    0 .. policy_steps): the last frame, then every `every`-th one before it, none before `context` (so
+    each take-over has its history), in increasing order."""
+    return sorted(range(policy_steps, context - 1, -every)) if policy_steps >= context else []
+
+
+def _policy_drive(sim, agent, episode, max_steps: int) -> tuple[list[np.ndarray], np.ndarray, dict]:
+    """The policy's drive of `episode` (as `strnet bench` runs it, except that the agent's arrival does
+    not end it): frames, (N, 3) poses and the drive's summary (steps, outcome)."""
+    from strnet.evaluation.runner import EpisodeLoop
+
+    loop = EpisodeLoop(sim, episode, agent.privileged)
+    info, observation = loop.start()
+    agent.reset(info)
+    frames, poses = [observation["rgb"]], [sim.pose.copy()]
+    while observation is not None and loop.steps < max_steps:
+        v, w = agent.act(observation)
+        observation = loop.advance(v, w, agent_done=False)
+        frames.append(loop.obs)
+        poses.append(sim.pose.copy())
+    outcome = "success" if loop.success else "stuck" if loop.stuck else "timeout"
+    return frames, np.stack(poses), {"steps": loop.steps, "outcome": outcome, "collisions": int(loop.measures["collisions"].value())}
+
+
+_AGENT = None  # one policy per worker process, loaded on its first scene
+
+
+def _agent(config: DaggerConfig):
+    global _AGENT
+    if _AGENT is None or _AGENT[0] != config.policy:
+        import torch
+
+        from strnet.evaluation.bench_command import build_agent
+
+        torch.set_num_threads(1)  # one thread per worker, beside its renderer
+        _AGENT = (config.policy, build_agent(config.policy, None, "cpu", config.num_samples, config.localisation)[0])
+    return _AGENT[1]
+
+
+def _run_scenes(config: DaggerConfig, scene_indices: list[int]) -> tuple[list[dict], list[dict]]:
+    """Collect the take-over trajectories of some scenes in this process.
+    -> (one summary per trajectory, one summary per policy drive)."""
+    from strnet.evaluation.tasks import build_task, episode_in_scene
+    from strnet.sim.datagen import _write_trajectory, drive_expert
+    from strnet.sim.env import NavSim, SimConfig
+    from strnet.sim.expert import ExpertDriver
+
+    agent = _agent(config)
+    sim = NavSim(SimConfig(image_size=tuple(config.image_size)), render=True)
+    robot = sim.config.robot
+    root = Path(config.out) / config.name
+    results, drives = [], []
+    for i in scene_indices:
+        seed = check_data_seed(config.seed_start + i)
+        env = config.families[i % len(config.families)]
+        episode = episode_in_scene(build_task("basic", env), i, seed, sim.config)
+        if episode is None:
+            continue
+        frames, poses, drive = _policy_drive(sim, agent, episode, config.max_policy_steps)
+        drives.append({**drive, "scene": f"{env}_{seed:06d}"})
+        rng = np.random.default_rng([seed, 11])
+        for t in takeover_steps(len(frames) - 1, config.takeover_every, config.context):
+            cell = episode.grid.nearest_free(poses[t, :2])
+            remaining = episode.shortest_path if cell is None else float(episode.field.distance[cell])
+            driver = ExpertDriver(episode.field, robot, config.noise, rng=rng)
+            max_steps = int(4 * max(remaining, 1.0) / robot.max_v * robot.frame_rate) + 40
+            expert_frames, expert_poses, _, outcome = drive_expert(sim, driver, episode.goal, max_steps, sim.reset(poses[t]))
+            traj_frames = frames[t - config.context : t] + expert_frames
+            traj_poses = np.concatenate([poses[t - config.context : t], expert_poses])
+            if len(traj_frames) < config.min_frames:
+                continue
+            traj = f"{env}_{seed:06d}_t{t:03d}"
+            _write_trajectory(root, traj, traj_frames, traj_poses)
+            steps = np.linalg.norm(np.diff(traj_poses[config.context :, :2], axis=0), axis=1)
+            results.append({"traj": traj, "scene": f"{env}_{seed:06d}", "frames": len(traj_frames),
+                            "distance_sum": float(steps.sum()), "intervals": len(steps), "outcome": outcome,
+                            "takeover": t})
+    return results, drives
+
+
+def _worker(payload: tuple[DaggerConfig, list[int]]) -> tuple[list[dict], list[dict]]:
+    config, indices = payload
+    return _run_scenes(config, indices)
+
+
+def collect_dagger(config: DaggerConfig, progress: bool = True) -> dict:
+    """Write the dataset; returns its summary (trajectories, frames, spacing, the policy drives' outcomes)."""
+    import yaml
+    from tqdm import tqdm
+
+    from strnet.sim.datagen import waypoint_spacing, write_dataset_index
+    from strnet.sim.env import SimConfig
+
+    out = Path(config.out)
+    (out / config.name).mkdir(parents=True, exist_ok=True)
+    chunks = [(config, [i]) for i in range(config.scenes)]
+    results: list[dict] = []
+    drives: list[dict] = []
+    with contextlib.ExitStack() as stack:
+        if config.workers == 1:
+            parts = map(_worker, chunks)
+        else:
+            import multiprocessing as mp
+
+            # One renderer and one policy per fresh process (no forked GL context).
+            parts = stack.enter_context(mp.get_context("spawn").Pool(config.workers)).imap(_worker, chunks)
+        for trajectories, scene_drives in tqdm(parts, total=len(chunks), disable=not progress, unit="scene", desc="dagger"):
+            results.extend(trajectories)
+            drives.extend(scene_drives)
+    if not results:
+        raise RuntimeError(f"dagger produced no trajectories in {config.scenes} scenes")
+    results.sort(key=lambda r: r["traj"])
+    train, test = write_dataset_index(out, config.name, results, config.test_fraction, seed=config.seed_start)
+    summary = {
+        "name": config.name,
+        "kind": "dagger",
+        "policy": str(config.policy),
+        "localisation": config.localisation,
+        "num_samples": config.num_samples,
+        "trajectories": len(results),
+        "frames": sum(r["frames"] for r in results),
+        "metric_waypoint_spacing": waypoint_spacing(results),
+        "train": len(train),
+        "test": len(test),
+        "policy_drives": len(drives),
+        "policy_outcomes": {k: sum(1 for d in drives if d["outcome"] == k) for k in ("success", "stuck", "timeout")},
+        "policy_steps": sum(d["steps"] for d in drives),
+        "expert_outcomes": {k: sum(1 for r in results if r["outcome"] == k) for k in ("goal", "collision", "stuck", "timeout")},
+        "takeover_every": config.takeover_every,
+        "context": config.context,
+        "max_policy_steps": config.max_policy_steps,
+        "families": list(config.families),
+        "scene_seeds": [config.seed_start, config.seed_start + config.scenes - 1],
+        "image_size": list(config.image_size),
+        "robot": asdict(SimConfig().robot),
+        "noise": asdict(config.noise),
+    }
+    (out / config.name / "sim_dataset.yaml").write_text(yaml.safe_dump(summary, sort_keys=False))
+    return summary
