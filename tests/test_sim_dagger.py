@@ -12,7 +12,7 @@ from PIL import Image
 from helpers.deploy import save_checkpoint, tiny_policy
 
 from strnet.cli import main
-from strnet.sim.dagger import DaggerConfig, _policy_drive, takeover_steps
+from strnet.sim.dagger import DaggerConfig, policy_drive, takeover_steps
 from strnet.sim.expert import NoiseConfig
 
 
@@ -61,7 +61,7 @@ def test_dagger_trajectories_are_the_policy_history_then_the_expert(tmp_path, ca
     for i, env in enumerate(("indoor", "outdoor")):
         seed = 500_000 + i
         episode = episode_in_scene(build_task("basic", env), i, seed, sim.config)
-        frames, poses, drive = _policy_drive(sim, agent, episode, 20)
+        frames, poses, drive = policy_drive(sim, agent, episode, 20)
         expected = takeover_steps(len(frames) - 1, 8, context)
         prefix = f"{env}_{seed:06d}_t"
         found = sorted(int(n[len(prefix):]) for n in names if n.startswith(prefix))

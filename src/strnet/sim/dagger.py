@@ -81,7 +81,7 @@ def takeover_steps(policy_steps: int, every: int, context: int) -> list[int]:
     return sorted(range(policy_steps, context - 1, -every)) if policy_steps >= context else []
 
 
-def _policy_drive(sim, agent, episode, max_steps: int) -> tuple[list[np.ndarray], np.ndarray, dict]:
+def policy_drive(sim, agent, episode, max_steps: int) -> tuple[list[np.ndarray], np.ndarray, dict]:
     """The policy's drive of `episode` (as `strnet bench` runs it, except that the agent's arrival does
     not end it): frames, (N, 3) poses and the drive's summary (steps, outcome)."""
     from strnet.evaluation.runner import EpisodeLoop
@@ -118,7 +118,7 @@ def _run_scenes(config: DaggerConfig, scene_indices: list[int]) -> tuple[list[di
     """Collect the take-over trajectories of some scenes in this process.
     -> (one summary per trajectory, one summary per policy drive)."""
     from strnet.evaluation.tasks import build_task, episode_in_scene
-    from strnet.sim.datagen import _write_trajectory, drive_expert
+    from strnet.sim.datagen import drive_expert, write_sim_trajectory
     from strnet.sim.env import NavSim, SimConfig
     from strnet.sim.expert import ExpertDriver
 
@@ -133,7 +133,7 @@ def _run_scenes(config: DaggerConfig, scene_indices: list[int]) -> tuple[list[di
         episode = episode_in_scene(build_task("basic", env), i, seed, sim.config)
         if episode is None:
             continue
-        frames, poses, drive = _policy_drive(sim, agent, episode, config.max_policy_steps)
+        frames, poses, drive = policy_drive(sim, agent, episode, config.max_policy_steps)
         drives.append({**drive, "scene": f"{env}_{seed:06d}"})
         rng = np.random.default_rng([seed, 11])
         for t in takeover_steps(len(frames) - 1, config.takeover_every, config.context):
@@ -147,7 +147,7 @@ def _run_scenes(config: DaggerConfig, scene_indices: list[int]) -> tuple[list[di
             if len(traj_frames) < config.min_frames:
                 continue
             traj = f"{env}_{seed:06d}_t{t:03d}"
-            _write_trajectory(root, traj, traj_frames, traj_poses)
+            write_sim_trajectory(root, traj, traj_frames, traj_poses)
             steps = np.linalg.norm(np.diff(traj_poses[config.context :, :2], axis=0), axis=1)
             results.append({"traj": traj, "scene": f"{env}_{seed:06d}", "frames": len(traj_frames),
                             "distance_sum": float(steps.sum()), "intervals": len(steps), "outcome": outcome,
@@ -202,6 +202,7 @@ def collect_dagger(config: DaggerConfig, progress: bool = True) -> dict:
         "policy_drives": len(drives),
         "policy_outcomes": {k: sum(1 for d in drives if d["outcome"] == k) for k in ("success", "stuck", "timeout")},
         "policy_steps": sum(d["steps"] for d in drives),
+        "policy_collisions": sum(d["collisions"] for d in drives),
         "expert_outcomes": {k: sum(1 for r in results if r["outcome"] == k) for k in ("goal", "collision", "stuck", "timeout")},
         "takeover_every": config.takeover_every,
         "context": config.context,

@@ -144,7 +144,7 @@ def _run_scenes(config: GenerateConfig, scene_indices: list[int]) -> list[dict]:
                 if end - first < config.min_frames:
                     continue
                 traj = base if s == 0 else f"{base}_{s}"
-                _write_trajectory(root, traj, frames[first:end], poses[first:end])
+                write_sim_trajectory(root, traj, frames[first:end], poses[first:end])
                 steps = np.linalg.norm(np.diff(poses[first:end, :2], axis=0), axis=1)
                 results.append({"traj": traj, "scene": f"{family}_{seed:06d}", "frames": end - first,
                                 "distance_sum": float(steps.sum()), "intervals": len(steps),
@@ -180,7 +180,7 @@ def drive_expert(sim, driver, goal: np.ndarray, max_steps: int, first_frame: np.
     return frames, np.stack(poses), excursion, outcome
 
 
-def _write_trajectory(root: Path, traj: str, frames: list[np.ndarray], poses: np.ndarray) -> None:
+def write_sim_trajectory(root: Path, traj: str, frames: list[np.ndarray], poses: np.ndarray) -> None:
     """Frames as JPEGs and poses as traj_data.pkl, written in a hidden folder and renamed into place."""
     from PIL import Image
 
