@@ -18,7 +18,7 @@ OUT/NAME/sim_dataset.yaml); train on it beside the expert data by adding it to t
 from __future__ import annotations
 
 import contextlib
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -162,11 +162,9 @@ def _worker(payload: tuple[DaggerConfig, list[int]]) -> tuple[list[dict], list[d
 
 def collect_dagger(config: DaggerConfig, progress: bool = True) -> dict:
     """Write the dataset; returns its summary (trajectories, frames, spacing, the policy drives' outcomes)."""
-    import yaml
     from tqdm import tqdm
 
-    from strnet.sim.datagen import waypoint_spacing, write_dataset_index
-    from strnet.sim.env import SimConfig
+    from strnet.sim.datagen import waypoint_spacing, write_dataset_index, write_manifest
 
     out = Path(config.out)
     (out / config.name).mkdir(parents=True, exist_ok=True)
@@ -207,11 +205,5 @@ def collect_dagger(config: DaggerConfig, progress: bool = True) -> dict:
         "takeover_every": config.takeover_every,
         "context": config.context,
         "max_policy_steps": config.max_policy_steps,
-        "families": list(config.families),
-        "scene_seeds": [config.seed_start, config.seed_start + config.scenes - 1],
-        "image_size": list(config.image_size),
-        "robot": asdict(SimConfig().robot),
-        "noise": asdict(config.noise),
     }
-    (out / config.name / "sim_dataset.yaml").write_text(yaml.safe_dump(summary, sort_keys=False))
-    return summary
+    return write_manifest(out, config, summary)

@@ -242,9 +242,23 @@ def write_dataset_index(out: Path, name: str, results: list[dict], test_fraction
     return train, test
 
 
+def write_manifest(out: Path, config, summary: dict) -> dict:
+    """Add what every simulator dataset records (scene families and seeds, image size, robot, expert
+    noise; from a `GenerateConfig` or `DaggerConfig`) to `summary`, write it as OUT/NAME/sim_dataset.yaml
+    and return it."""
+    import yaml
+
+    from strnet.sim.env import SimConfig
+
+    summary = {**summary, "families": list(config.families),
+               "scene_seeds": [config.seed_start, config.seed_start + config.scenes - 1],
+               "image_size": list(config.image_size), "robot": asdict(SimConfig().robot), "noise": asdict(config.noise)}
+    (out / config.name / "sim_dataset.yaml").write_text(yaml.safe_dump(summary, sort_keys=False))
+    return summary
+
+
 def generate_dataset(config: GenerateConfig, progress: bool = True) -> dict:
     """Write the dataset; returns its summary (trajectories, frames, metric_waypoint_spacing, outcomes)."""
-    import yaml
     from tqdm import tqdm
 
     out = Path(config.out)
@@ -269,8 +283,6 @@ def generate_dataset(config: GenerateConfig, progress: bool = True) -> dict:
     train, test = write_dataset_index(out, config.name, results, config.test_fraction, seed=config.seed_start)
     spacing = waypoint_spacing(results)
 
-    from strnet.sim.env import SimConfig
-
     kinds = ("goal", "collision", "stuck", "timeout") + (("excursion",) if config.split_excursions else ())
     outcomes = {k: sum(1 for r in results if r["outcome"] == k) for k in kinds}
     summary = {
@@ -285,11 +297,5 @@ def generate_dataset(config: GenerateConfig, progress: bool = True) -> dict:
         "branches": config.branches,
         "split_excursions": config.split_excursions,
         "recovery_context": config.recovery_context,
-        "families": list(config.families),
-        "scene_seeds": [config.seed_start, config.seed_start + config.scenes - 1],
-        "image_size": list(config.image_size),
-        "robot": asdict(SimConfig().robot),
-        "noise": asdict(config.noise),
     }
-    (out / config.name / "sim_dataset.yaml").write_text(yaml.safe_dump(summary, sort_keys=False))
-    return summary
+    return write_manifest(out, config, summary)
