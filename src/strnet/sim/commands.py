@@ -8,6 +8,8 @@ from pathlib import Path
 
 
 def register(subparsers) -> None:
+    from strnet.evaluation.policy_agent import LOCALISATION_MODES
+
     sim = subparsers.add_parser("sim", help="MiniWorld simulator: generate data, write topological maps")
     sub = sim.add_subparsers(dest="sim_command", metavar="SIM_COMMAND")
     sub.required = True
@@ -52,7 +54,7 @@ def register(subparsers) -> None:
                    help="first scene seed; data seeds are [0, 1000000), away from sim generate's by default")
     d.add_argument("--image-size", nargs=2, type=int, default=[96, 96], metavar=("W", "H"))
     d.add_argument("--num-samples", type=int, default=4, help="the policy's action samples per step")
-    d.add_argument("--localisation", default="learned", choices=["learned", "oracle"],
+    d.add_argument("--localisation", default="learned", choices=LOCALISATION_MODES,
                    help="the policy's closest node: its distance head (as deployed) or the simulator's pose")
     d.add_argument("--takeover-every", type=int, default=8, help="policy steps between the expert's take-overs")
     d.add_argument("--context", type=int, default=3,
@@ -113,9 +115,6 @@ def run_dagger(args) -> int:
         max_policy_steps=args.max_policy_steps, test_fraction=args.test_fraction,
         noise=NoiseConfig(v_std=args.v_noise, w_std=args.w_noise), workers=args.workers,
     )
-    from strnet.evaluation.bench_command import load_navigation_policy
-
-    load_navigation_policy(config.policy, None, "cpu")  # a clear error before any worker starts
     summary = collect_dagger(config, progress=not args.no_progress)
     print(f"wrote {summary['trajectories']} trajectories ({summary['frames']} frames; train {summary['train']}, "
           f"test {summary['test']}) to {args.out / args.name} from {summary['policy_drives']} policy drives "

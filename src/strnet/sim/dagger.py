@@ -102,15 +102,17 @@ def policy_drive(sim, agent, episode, max_steps: int) -> tuple[list[np.ndarray],
 _AGENT = None  # one policy per worker process, loaded on its first scene
 
 
-def _agent(config: DaggerConfig):
+def _agent(config: DaggerConfig, policy=None):
+    """This process's policy agent for `config`; `policy`: already loaded from config.policy."""
     global _AGENT
-    if _AGENT is None or _AGENT[0] != config.policy:
+    key = (config.policy, config.num_samples, config.localisation)
+    if _AGENT is None or _AGENT[0] != key:
         import torch
 
         from strnet.evaluation.bench_command import build_agent
 
         torch.set_num_threads(1)  # one thread per worker, beside its renderer
-        _AGENT = (config.policy, build_agent(config.policy, None, "cpu", config.num_samples, config.localisation)[0])
+        _AGENT = (key, build_agent(config.policy, None, "cpu", config.num_samples, config.localisation, policy=policy)[0])
     return _AGENT[1]
 
 
@@ -166,6 +168,11 @@ def collect_dagger(config: DaggerConfig, progress: bool = True) -> dict:
 
     from strnet.sim.datagen import waypoint_spacing, write_dataset_index, write_manifest
 
+    from strnet.evaluation.bench_command import load_navigation_policy
+
+    policy = load_navigation_policy(config.policy, None, "cpu")  # a clear error before any worker starts
+    if config.workers == 1:
+        _agent(config, policy)  # this process drives: no second load
     out = Path(config.out)
     (out / config.name).mkdir(parents=True, exist_ok=True)
     chunks = [(config, [i]) for i in range(config.scenes)]
