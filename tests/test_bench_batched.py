@@ -96,10 +96,10 @@ def test_batched_policy_equals_sequential(arch, extra):
     policy = untrained_policy(arch, extra)
     tasks = [short("basic", "indoor", 2), short("noisy_subgoal", "outdoor", 1)]
     sequential = sequential_capped(PolicyAgent(policy, NavigationConfig(num_samples=2)), tasks)
-    agents, _, batcher = build_agents("tiny", 1, num_samples=2, policy=policy)
+    agents, _, batcher = build_agents("tiny", 1, navigation=NavigationConfig(num_samples=2), policy=policy)
     same_records(sequential, run_tasks_batched(agents, tasks, CONFIG, batcher=batcher, progress=False, max_steps=MAX_STEPS))
 
-    agents, _, batcher = build_agents("tiny", 2, num_samples=2, policy=policy)
+    agents, _, batcher = build_agents("tiny", 2, navigation=NavigationConfig(num_samples=2), policy=policy)
     batched = run_tasks_batched(agents, tasks, CONFIG, batcher=batcher, progress=False, max_steps=MAX_STEPS)
     assert batcher.queries > batcher.calls  # queries of several episodes were answered together
     assert len(batched) == len(sequential)

@@ -118,3 +118,10 @@ def test_bench_cli_refuses_a_sample_choice_for_reference_agents(tmp_path, capsys
                "--no-progress"])
     assert rc == 2 and "--sample-choice mean applies to a learned policy" in capsys.readouterr().err
     assert not (tmp_path / "b").exists()
+
+
+def test_bench_cli_refuses_an_arrival_threshold_for_reference_agents(tmp_path, capsys):
+    rc = main(["bench", "--policy", "expert", "--arrival-threshold", "3", "--episodes", "1", "--out", str(tmp_path / "b"),
+               "--no-progress"])
+    assert rc == 2 and "--arrival-threshold applies to a learned policy" in capsys.readouterr().err
+    assert not (tmp_path / "b").exists()

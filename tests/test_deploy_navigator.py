@@ -118,6 +118,29 @@ def test_reference_localisation_semantics():
     assert decision.window == (5, 9)  # centred on the previous closest node (7)
 
 
+def test_arrival_threshold_needs_the_last_node_close():
+    """The reference arrives as soon as the arg-min is the last node; `arrival_threshold` also needs
+    the last node's predicted distance below it."""
+    from strnet.deploy.observation import prepare_frame
+
+    topomap = Topomap.from_frames([_level(i) for i in range(4)])
+    step_per_node = 10 * float(prepare_frame(_level(1), (32, 32))[0, 0, 0] - prepare_frame(_level(0), (32, 32))[0, 0, 0])
+    near_last = np.full((32, 32, 3), 52, dtype=np.uint8)  # level 2.6: 0.4 nodes from node 3, 0.6 from node 2
+    at_last = np.full((32, 32, 3), 58, dtype=np.uint8)  # level 2.9
+    reference = Navigator(LineBackend(), NavigatorConfig(radius=3, close_threshold=0.0))
+    reference.reset(topomap)
+    decision = reference.step(near_last)
+    assert decision.closest_node == 3 and decision.reached
+    patient = Navigator(LineBackend(), NavigatorConfig(radius=3, close_threshold=0.0, arrival_threshold=0.3 * step_per_node))
+    patient.reset(topomap)
+    decision = patient.step(near_last)
+    assert decision.closest_node == 3 and decision.distances[3] == pytest.approx(0.4 * step_per_node, rel=1e-5)
+    assert not decision.reached
+    assert patient.step(at_last).reached
+    with pytest.raises(ValueError, match="arrival_threshold=-1"):
+        NavigatorConfig(arrival_threshold=-1)
+
+
 def test_subgoal_hook_perturbs_the_subgoal():
     topomap = Topomap.from_frames([_level(i) for i in range(10)])
     seen = []

@@ -38,6 +38,7 @@ def test_dagger_trajectories_are_the_policy_history_then_the_expert(tmp_path, ca
     """Each trajectory's first `context` + 1 poses are the policy's drive around the take-over step, and
     from there on the noise-free expert's drive from that pose (`expert_waypoints`, planned afresh)."""
     from strnet.evaluation.bench_command import build_agent
+    from strnet.evaluation.policy_agent import NavigationConfig
     from strnet.evaluation.tasks import build_task, episode_in_scene
     from strnet.sim.env import NavSim, SimConfig
     from strnet.sim.expert import expert_waypoints
@@ -56,7 +57,7 @@ def test_dagger_trajectories_are_the_policy_history_then_the_expert(tmp_path, ca
     assert "strnet_dagger" in yaml.safe_load((out / "data_config.yaml").read_text())
 
     sim = NavSim(SimConfig(image_size=(32, 32)), render=True)
-    agent = build_agent(str(checkpoint), None, "cpu", num_samples=2)[0]
+    agent = build_agent(str(checkpoint), None, "cpu", NavigationConfig(num_samples=2))[0]
     context, checked = 3, 0
     for i, env in enumerate(("indoor", "outdoor")):
         seed = 500_000 + i

@@ -14,6 +14,10 @@ Reference semantics (visualnav-transformer `deployment/src/navigate.py`, `explor
   next node, so the distance head chooses nothing (its distances are still computed and returned).
 - goal image: the same with a one-node map; `reached` when the predicted distance is below
   `goal_threshold`.
+- `arrival_threshold` (our option; None is the reference): a topomap's `reached` also needs the last
+  node's predicted distance below it, the goal image's rule applied to the last node. The reference's
+  rule stops wherever the arg-min first lands on the last node, which with a window of 2 * radius + 1
+  nodes can be up to `radius` nodes short of the goal.
 - explore: the goal is masked (NoMaD's key padding; STRNet's learned null token, our extension) with
   an all-zero goal image in place of the reference's random one (it is masked out either way).
 - `num_samples` trajectories are sampled from the subgoal's condition; waypoint `waypoint_index` of
@@ -62,6 +66,7 @@ class NavigatorConfig:
     radius: int = 4
     close_threshold: float = 3.0
     goal_threshold: float | None = None  # image-goal stop distance; None means close_threshold
+    arrival_threshold: float | None = None  # topomap: arrival also needs the last node's distance below it
     waypoint_index: int = 2
     num_samples: int = 8
     sample_choice: str = "first"  # SAMPLE_CHOICES: sample 0 as the reference, or the samples' mean
@@ -77,6 +82,10 @@ class NavigatorConfig:
             raise ValueError(f"NavigatorConfig: radius={self.radius!r} must be an integer >= 0")
         if isinstance(self.close_threshold, bool) or not isinstance(self.close_threshold, (int, float)) or self.close_threshold < 0:
             raise ValueError(f"NavigatorConfig: close_threshold={self.close_threshold!r} must be a number >= 0")
+        for key in ("goal_threshold", "arrival_threshold"):
+            value = getattr(self, key)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0):
+                raise ValueError(f"NavigatorConfig: {key}={value!r} must be a number >= 0, or None")
         if not isinstance(self.num_samples, int) or self.num_samples < 1:
             raise ValueError(f"NavigatorConfig: num_samples={self.num_samples!r} must be an integer >= 1")
         if not isinstance(self.waypoint_index, int) or self.waypoint_index < 0:
@@ -228,6 +237,8 @@ class Navigator:
             window, subgoal = (start, end), start + subgoal_index
             if self.task == "topomap":
                 reached = self.closest_node == self.topomap.last_node
+                if reached and config.arrival_threshold is not None:
+                    reached = bool(distances[self.topomap.last_node - start] < config.arrival_threshold)
             else:
                 threshold = config.goal_threshold if config.goal_threshold is not None else config.close_threshold
                 reached = bool(distances[0] < threshold)

@@ -415,9 +415,9 @@ def _timed_act(agent, observation) -> tuple[tuple[float, float], float]:
     return action, time.perf_counter() - t0
 
 
-def build_agents(spec: str, count: int, arch: str | None = None, device: str = "cpu", num_samples: int = 8,
-                 localisation: str = "learned", policy=None, sample_choice: str = "first"):
-    """`count` agents for the batched runner -> (agents, label, batcher or None).
+def build_agents(spec: str, count: int, arch: str | None = None, device: str = "cpu", navigation=None, policy=None):
+    """`count` agents for the batched runner -> (agents, label, batcher or None); `navigation`: a policy's
+    `NavigationConfig` (None: the defaults).
 
     A registered agent ("expert", "random") is built `count` times; otherwise the policy (loaded from
     `spec`, or `policy` when given) drives `count` PolicyAgents over one shared backend through a
@@ -426,8 +426,9 @@ def build_agents(spec: str, count: int, arch: str | None = None, device: str = "
     from strnet.evaluation.agents import AGENTS
     from strnet.evaluation.policy_agent import NavigationConfig, PolicyAgent, agent_label, refuse_policy_options
 
+    navigation = navigation or NavigationConfig()
     if policy is None and spec in AGENTS:
-        refuse_policy_options(spec, localisation, sample_choice)
+        refuse_policy_options(spec, navigation)
         return [AGENTS.build(spec) for _ in range(count)], spec, None
     from strnet.deploy.backend import TorchBackend
 
@@ -438,8 +439,7 @@ def build_agents(spec: str, count: int, arch: str | None = None, device: str = "
     batcher = CallBatcher(TorchBackend(policy.eval(), device=device))
     agents = []
     for slot in range(count):
-        navigation = NavigationConfig(num_samples=num_samples, localisation=localisation, sample_choice=sample_choice)
         agent = PolicyAgent(policy, navigation, device=device)
         agent.backend = batcher.proxy(slot)  # the Navigator is built on it at every reset
         agents.append(agent)
-    return agents, agent_label(spec, localisation, sample_choice), batcher
+    return agents, agent_label(spec, navigation), batcher

@@ -39,6 +39,9 @@ def register(subparsers) -> None:
                    help="policy agents: follow sample 0 of the action samples (the reference) or their mean")
     p.add_argument("--localisation", default="learned", choices=LOCALISATION_MODES,
                    help="policy agents: closest node from the distance head (learned) or the simulator's pose (oracle)")
+    p.add_argument("--arrival-threshold", type=float, default=None,
+                   help="policy agents: declare arrival only when the last node is the closest and its predicted distance "
+                        "is below this (default: the reference's rule, the last node being the closest)")
     p.add_argument("--plots", type=int, default=6, help="episodes plotted per task and environment (0: none)")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads for a policy (1 avoids contention with the software renderer's threads)")
@@ -71,18 +74,18 @@ def load_navigation_policy(spec: str, arch: str | None, device: str):
     return policy
 
 
-def build_agent(spec: str, arch: str | None, device: str, num_samples: int, localisation: str = "learned", policy=None,
-                sample_choice: str = "first"):
-    """-> (agent, label for the report); `policy`: already loaded from `spec`."""
+def build_agent(spec: str, arch: str | None, device: str, navigation: NavigationConfig | None = None, policy=None):
+    """-> (agent, label for the report); `navigation`: a policy's deployment settings (None: the defaults);
+    `policy`: already loaded from `spec`."""
     from strnet.evaluation.agents import AGENTS
 
+    navigation = navigation or NavigationConfig()
     if spec in AGENTS:
-        refuse_policy_options(spec, localisation, sample_choice)
+        refuse_policy_options(spec, navigation)
         return AGENTS.build(spec), spec
 
     policy = policy if policy is not None else load_navigation_policy(spec, arch, device)
-    navigation = NavigationConfig(num_samples=num_samples, localisation=localisation, sample_choice=sample_choice)
-    return PolicyAgent(policy, navigation, device=device), agent_label(spec, localisation, sample_choice)
+    return PolicyAgent(policy, navigation, device=device), agent_label(spec, navigation)
 
 
 def run(args) -> int:
@@ -110,11 +113,12 @@ def run(args) -> int:
 
     # Loaded (and checked to be a navigation policy) before a simulator starts, for either runner.
     policy = None if args.policy in AGENTS else load_navigation_policy(args.policy, args.arch, args.device)
+    navigation = NavigationConfig(num_samples=args.num_samples, localisation=args.localisation, sample_choice=args.sample_choice,
+                                  arrival_threshold=args.arrival_threshold)
     if args.batch_episodes > 1:
         from strnet.evaluation.batched_runner import build_agents, run_tasks_batched
 
-        agents, label, batcher = build_agents(args.policy, args.batch_episodes, args.arch, args.device, args.num_samples,
-                                              args.localisation, policy=policy, sample_choice=args.sample_choice)
+        agents, label, batcher = build_agents(args.policy, args.batch_episodes, args.arch, args.device, navigation, policy=policy)
         agent = agents[0]
         out.mkdir(parents=True, exist_ok=True)
         with open(out / "episodes.jsonl", "w") as f:
@@ -122,8 +126,7 @@ def run(args) -> int:
                                         on_record=lambda r: (f.write(json.dumps(r) + "\n"), f.flush()),
                                         progress=not args.no_progress)
     else:
-        agent, label = build_agent(args.policy, args.arch, args.device, args.num_samples, args.localisation, policy=policy,
-                                   sample_choice=args.sample_choice)
+        agent, label = build_agent(args.policy, args.arch, args.device, navigation, policy=policy)
         sim = NavSim(SimConfig(image_size=tuple(args.image_size)), render=True)
         out.mkdir(parents=True, exist_ok=True)
         with open(out / "episodes.jsonl", "w") as f:

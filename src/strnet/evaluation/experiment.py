@@ -224,6 +224,7 @@ def _eval_unit_main(run_dir: str, scale_json: str, stage: str, device: str) -> i
     import torch
 
     from strnet.evaluation.batched_runner import build_agents, run_tasks_batched
+    from strnet.evaluation.policy_agent import NavigationConfig
     from strnet.evaluation.runner import write_jsonl
     from strnet.loading import load_policy
     from strnet.sim.env import SimConfig
@@ -234,7 +235,7 @@ def _eval_unit_main(run_dir: str, scale_json: str, stage: str, device: str) -> i
     policy = load_policy(run_dir, device=device)
     specs = [scaled_task(t, e, scale) for t in TASK_NAMES for e in ENVS]
     agents, _, batcher = build_agents(run_dir, min(scale.batch_episodes, sum(t.episodes for t in specs)), device=device,
-                                      num_samples=scale.num_samples, policy=policy)
+                                      navigation=NavigationConfig(num_samples=scale.num_samples), policy=policy)
     records = run_tasks_batched(agents, specs, SimConfig(image_size=(scale.image_size, scale.image_size)),
                                 batcher=batcher, progress=False, max_steps=scale.max_episode_steps)
     write_jsonl(Path(stage) / "episodes.jsonl", records)

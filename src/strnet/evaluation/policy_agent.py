@@ -54,19 +54,26 @@ class NavigationConfig(NavigatorConfig):
             raise ValueError(f"NavigationConfig: localisation={self.localisation!r} is not one of {LOCALISATION_MODES}")
 
 
-def refuse_policy_options(spec: str, localisation: str, sample_choice: str) -> None:
+def refuse_policy_options(spec: str, navigation: NavigationConfig) -> None:
     """Raise for options that only a learned policy has, asked of the reference agent `spec`."""
+    localisation, sample_choice = navigation.localisation, navigation.sample_choice
     if localisation != "learned":
         raise ValueError(f"--localisation {localisation} applies to a learned policy; the {spec!r} agent does not use "
                          "the distance head (the expert localises with the true pose, the random agent not at all)")
     if sample_choice != "first":
         raise ValueError(f"--sample-choice {sample_choice} applies to a learned policy; the {spec!r} agent samples nothing")
+    if navigation.arrival_threshold is not None:
+        raise ValueError(f"--arrival-threshold applies to a learned policy's distance head; the {spec!r} agent has none")
 
 
-def agent_label(spec: str, localisation: str, sample_choice: str) -> str:
-    """The report's name of a policy agent: the checkpoint, its localisation and, when not sample 0, its sample choice."""
-    label = f"{Path(str(spec)).name}, {localisation} localisation"
-    return label if sample_choice == "first" else f"{label}, the samples' mean followed"
+def agent_label(spec: str, navigation: NavigationConfig) -> str:
+    """The report's name of a policy agent: the checkpoint, its localisation and the options that are not the reference's."""
+    label = f"{Path(str(spec)).name}, {navigation.localisation} localisation"
+    if navigation.sample_choice != "first":
+        label += ", the samples' mean followed"
+    if navigation.arrival_threshold is not None:
+        label += f", arrival below distance {navigation.arrival_threshold:g}"
+    return label
 
 
 class PolicyAgent(Agent):

@@ -110,9 +110,11 @@ def _agent(config: DaggerConfig, policy=None):
         import torch
 
         from strnet.evaluation.bench_command import build_agent
+        from strnet.evaluation.policy_agent import NavigationConfig
 
         torch.set_num_threads(1)  # one thread per worker, beside its renderer
-        _AGENT = (key, build_agent(config.policy, None, "cpu", config.num_samples, config.localisation, policy=policy)[0])
+        _AGENT = (key, build_agent(config.policy, None, "cpu", NavigationConfig(num_samples=config.num_samples, localisation=config.localisation),
+                                   policy=policy)[0])
     return _AGENT[1]
 
 

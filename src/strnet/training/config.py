@@ -119,6 +119,11 @@ class TrainConfig:
     # Where the distance head's output starts: "auto" is the middle of the distance label range, a
     # number is that many categories, "none" keeps PyTorch's default (near 0, as the reference).
     distance_bias_init: float | str = "auto"
+    # Fine-tuning: a fresh run starts from the weights of a trained policy of the same architecture and
+    # shapes (a `strnet train` run folder -> its latest checkpoint, a checkpoint folder -> its EMA weights
+    # when it has them, or a weights file); optimiser, schedule, EMA and data order start fresh.
+    # None: the weights are initialised as the architecture defines.
+    init_weights: str | None = None
     print_log_freq: int = 100
     image_log_freq: int = 1000
     num_images_log: int = 8
@@ -185,6 +190,8 @@ class TrainConfig:
                 self.distance_bias_init = _number("distance_bias_init", self.distance_bias_init)
             except ValueError:
                 _fail("distance_bias_init", self.distance_bias_init, '"auto", "none" or a number of distance categories')
+        if self.init_weights is not None and (not isinstance(self.init_weights, str) or not self.init_weights):
+            _fail("init_weights", self.init_weights, "the path of a strnet train run, checkpoint folder or weights file, or null")
         for key in ("print_log_freq", "image_log_freq", "num_images_log", "eval_freq", "checkpoint_every"):
             setattr(self, key, _integer(key, getattr(self, key), 0))
         self.keep_checkpoints = _integer("keep_checkpoints", self.keep_checkpoints, 1)

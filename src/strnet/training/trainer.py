@@ -22,6 +22,7 @@ flushed to zero.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import signal
@@ -131,6 +132,34 @@ def initial_distance_bias(config: RunConfig) -> float | None:
     high = min(largest_distance_category(config.sampling.min_dist_cat, config.sampling.max_dist_cat, d.waypoint_spacing)
                for d in config.datasets) if config.datasets else config.sampling.max_dist_cat
     return (low + high) / 2
+
+
+def load_initial_weights(policy: nn.Module, config: RunConfig, source: str | Path) -> str:
+    """Copy the weights of the trained policy at `source` (`init_weights`) into the fresh `policy`; -> what was read.
+
+    The trained policy must be the run's architecture with the same model settings (every key of the
+    policy config, so that every tensor has its shape and means the same); a difference is an error
+    naming the keys and both values.
+    """
+    from strnet.loading import is_training_output, load_policy
+
+    path = Path(source)
+    if not path.exists():
+        raise FileNotFoundError(f"init_weights={source}: not found (expected a strnet train run folder, checkpoint folder or weights file)")
+    if not is_training_output(path):
+        raise ValueError(f"init_weights={source}: not written by strnet train (expected a run folder, checkpoint folder or "
+                         "weights file holding a policy_config)")
+    trained = load_policy(path)
+    if trained.arch != config.arch:
+        raise ValueError(f"init_weights={source} holds a {trained.arch} policy; this run trains {config.arch}")
+    theirs, ours = dataclasses.asdict(trained.config), dataclasses.asdict(config.policy)
+    differing = sorted(k for k in ours if theirs.get(k) != ours[k])
+    if differing:
+        listed = "; ".join(f"{k}: {theirs.get(k)!r} there, {ours[k]!r} here" for k in differing)
+        raise ValueError(f"init_weights={source}: its policy differs from this run's in {listed}")
+    policy.load_state_dict(trained.state_dict(), strict=True)
+    info = trained.checkpoint_info
+    return f"{info['source']} (step {info['step']}, {info['weights']} weights)"
 
 
 def say_on_main(ctx: distributed.DistContext, message: str) -> None:
@@ -350,10 +379,14 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
     policy = build_policy_from_config(config.policy)
     if not tc.dropout:
         disable_dropout(policy)
-    bias = initial_distance_bias(config)
-    head = policy.distance_output_layer() if bias is not None else None  # None: a model without a distance head
-    if head is not None:  # a resumed run loads its trained bias below
-        nn.init.constant_(head.bias, bias)
+    if tc.init_weights is not None:  # a resumed run loads its own weights below
+        source = load_initial_weights(policy, config, tc.init_weights)
+        say(f"initial weights: {source}")
+    else:
+        bias = initial_distance_bias(config)
+        head = policy.distance_output_layer() if bias is not None else None  # None: a model without a distance head
+        if head is not None:  # a resumed run loads its trained bias below
+            nn.init.constant_(head.bias, bias)
     policy.to(device)
     if tc.sync_batchnorm and ctx.enabled and device.type == "cuda":
         policy = nn.SyncBatchNorm.convert_sync_batchnorm(policy)
