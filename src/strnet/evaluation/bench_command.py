@@ -39,6 +39,11 @@ def register(subparsers) -> None:
                    help="policy agents: follow sample 0 of the action samples (the reference) or their mean")
     p.add_argument("--localisation", default="learned", choices=LOCALISATION_MODES,
                    help="policy agents: closest node from the distance head (learned) or the simulator's pose (oracle)")
+    p.add_argument("--radius", type=int, default=NavigationConfig.radius,
+                   help="policy agents: topological-map nodes searched on each side of the closest one (the reference's --radius)")
+    p.add_argument("--close-threshold", type=float, default=NavigationConfig.close_threshold,
+                   help="policy agents: the subgoal is the node after the closest when the closest one's predicted distance "
+                        "is below this (the reference's --close-threshold; inf: always the next node, as the oracle)")
     p.add_argument("--arrival-threshold", type=float, default=None,
                    help="policy agents: declare arrival only when the last node is the closest and its predicted distance "
                         "is below this (default: the reference's rule, the last node being the closest)")
@@ -114,7 +119,7 @@ def run(args) -> int:
     # Loaded (and checked to be a navigation policy) before a simulator starts, for either runner.
     policy = None if args.policy in AGENTS else load_navigation_policy(args.policy, args.arch, args.device)
     navigation = NavigationConfig(num_samples=args.num_samples, localisation=args.localisation, sample_choice=args.sample_choice,
-                                  arrival_threshold=args.arrival_threshold)
+                                  radius=args.radius, close_threshold=args.close_threshold, arrival_threshold=args.arrival_threshold)
     if args.batch_episodes > 1:
         from strnet.evaluation.batched_runner import build_agents, run_tasks_batched
 
