@@ -62,9 +62,8 @@ def refuse_policy_options(spec: str, navigation: NavigationConfig) -> None:
                          "the distance head (the expert localises with the true pose, the random agent not at all)")
     if sample_choice != "first":
         raise ValueError(f"--sample-choice {sample_choice} applies to a learned policy; the {spec!r} agent samples nothing")
-    defaults = NavigationConfig()
     for key in ("radius", "close_threshold", "arrival_threshold"):
-        if getattr(navigation, key) != getattr(defaults, key):
+        if getattr(navigation, key) != getattr(NavigationConfig, key):  # the dataclass field's default
             flag = "--" + key.replace("_", "-")
             raise ValueError(f"{flag} applies to a learned policy's topological-map navigation; the {spec!r} agent does not use it")
 
@@ -74,10 +73,9 @@ def agent_label(spec: str, navigation: NavigationConfig) -> str:
     label = f"{Path(str(spec)).name}, {navigation.localisation} localisation"
     if navigation.sample_choice != "first":
         label += ", the samples' mean followed"
-    defaults = NavigationConfig()
-    if navigation.radius != defaults.radius:
+    if navigation.radius != NavigationConfig.radius:
         label += f", radius {navigation.radius}"
-    if navigation.close_threshold != defaults.close_threshold:
+    if navigation.close_threshold != NavigationConfig.close_threshold:
         label += f", close threshold {navigation.close_threshold:g}"
     if navigation.arrival_threshold is not None:
         label += f", arrival below distance {navigation.arrival_threshold:g}"

@@ -105,16 +105,17 @@ _AGENT = None  # one policy per worker process, loaded on its first scene
 def _agent(config: DaggerConfig, policy=None):
     """This process's policy agent for `config`; `policy`: already loaded from config.policy."""
     global _AGENT
-    key = (config.policy, config.num_samples, config.localisation)
+    from strnet.evaluation.policy_agent import NavigationConfig
+
+    navigation = NavigationConfig(num_samples=config.num_samples, localisation=config.localisation)
+    key = (config.policy, navigation)
     if _AGENT is None or _AGENT[0] != key:
         import torch
 
         from strnet.evaluation.bench_command import build_agent
-        from strnet.evaluation.policy_agent import NavigationConfig
 
         torch.set_num_threads(1)  # one thread per worker, beside its renderer
-        _AGENT = (key, build_agent(config.policy, None, "cpu", NavigationConfig(num_samples=config.num_samples, localisation=config.localisation),
-                                   policy=policy)[0])
+        _AGENT = (key, build_agent(config.policy, None, "cpu", navigation, policy=policy)[0])
     return _AGENT[1]
 
 
