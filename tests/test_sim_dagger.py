@@ -33,6 +33,25 @@ def test_config_refuses_excursions_and_evaluation_scenes(tmp_path):
         DaggerConfig(policy="p", out=str(tmp_path), scenes=1, families=("indoor_adapt",))
 
 
+def test_config_refuses_bad_navigation_options(tmp_path):
+    with pytest.raises(ValueError, match="radius"):
+        DaggerConfig(policy="p", out=str(tmp_path), scenes=1, radius=-1)
+    with pytest.raises(ValueError, match="close_threshold"):
+        DaggerConfig(policy="p", out=str(tmp_path), scenes=1, close_threshold=-1.0)
+
+
+def test_the_drives_use_the_navigation_options_of_the_bench(tmp_path):
+    """--radius and --close-threshold reach the policy agent, so that a collection drives as `strnet bench`
+    with the same flags does."""
+    from strnet.sim.dagger import _agent
+
+    checkpoint = save_checkpoint(tiny_policy("nomad"), tmp_path / "policy")
+    config = DaggerConfig(policy=str(checkpoint), out=str(tmp_path), scenes=1, num_samples=2, radius=2, close_threshold=float("inf"))
+    navigation = _agent(config).navigation
+    assert (navigation.radius, navigation.close_threshold, navigation.num_samples) == (2, float("inf"), 2)
+    assert _agent(DaggerConfig(policy=str(checkpoint), out=str(tmp_path), scenes=1)).navigation.close_threshold == 3.0
+
+
 @pytest.mark.slow
 def test_dagger_trajectories_are_the_policy_history_then_the_expert(tmp_path, capsys):
     """Each trajectory's first `context` + 1 poses are the policy's drive around the take-over step, and

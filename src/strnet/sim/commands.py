@@ -8,6 +8,7 @@ from pathlib import Path
 
 
 def register(subparsers) -> None:
+    from strnet.deploy.navigator import NavigatorConfig
     from strnet.evaluation.policy_agent import LOCALISATION_MODES
 
     sim = subparsers.add_parser("sim", help="MiniWorld simulator: generate data, write topological maps")
@@ -56,6 +57,11 @@ def register(subparsers) -> None:
     d.add_argument("--num-samples", type=int, default=4, help="the policy's action samples per step")
     d.add_argument("--localisation", default="learned", choices=LOCALISATION_MODES,
                    help="the policy's closest node: its distance head (as deployed) or the simulator's pose")
+    d.add_argument("--radius", type=int, default=NavigatorConfig.radius,
+                   help="topological-map nodes searched on each side of the closest one (as strnet bench --radius)")
+    d.add_argument("--close-threshold", type=float, default=NavigatorConfig.close_threshold,
+                   help="the subgoal is the node after the closest when the closest one's predicted distance is below "
+                        "this (as strnet bench --close-threshold; inf: always the next node)")
     d.add_argument("--takeover-every", type=int, default=8, help="policy steps between the expert's take-overs")
     d.add_argument("--context", type=int, default=3,
                    help="policy frames kept before each take-over as history (context_size * waypoint_spacing)")
@@ -111,7 +117,8 @@ def run_dagger(args) -> int:
     config = DaggerConfig(
         policy=str(args.policy), out=str(args.out), scenes=args.scenes, name=args.name, families=tuple(args.families),
         seed_start=args.seed_start, image_size=tuple(args.image_size), num_samples=args.num_samples,
-        localisation=args.localisation, takeover_every=args.takeover_every, context=args.context,
+        localisation=args.localisation, radius=args.radius, close_threshold=args.close_threshold,
+        takeover_every=args.takeover_every, context=args.context,
         max_policy_steps=args.max_policy_steps, test_fraction=args.test_fraction,
         noise=NoiseConfig(v_std=args.v_noise, w_std=args.w_noise), workers=args.workers,
     )

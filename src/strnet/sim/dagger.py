@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from strnet.deploy.navigator import NavigatorConfig
+
 from strnet.sim.expert import NoiseConfig
 from strnet.sim.seeds import check_data_seed
 
@@ -40,6 +42,8 @@ class DaggerConfig:
     image_size: tuple[int, int] = (96, 96)
     num_samples: int = 4
     localisation: str = "learned"
+    radius: int = NavigatorConfig.radius
+    close_threshold: float = NavigatorConfig.close_threshold
     takeover_every: int = 8
     context: int = 3
     max_policy_steps: int = 240
@@ -64,6 +68,7 @@ class DaggerConfig:
         for key in ("num_samples", "takeover_every", "max_policy_steps", "min_frames", "workers"):
             if getattr(self, key) < 1:
                 raise ValueError(f"dagger {key} must be >= 1, got {getattr(self, key)}")
+        NavigatorConfig(radius=self.radius, close_threshold=self.close_threshold)  # its errors name the key
         if self.context < 0:
             raise ValueError(f"dagger context must be >= 0, got {self.context}")
         if self.noise.excursion_prob > 0:
@@ -107,7 +112,8 @@ def _agent(config: DaggerConfig, policy=None):
     global _AGENT
     from strnet.evaluation.policy_agent import NavigationConfig
 
-    navigation = NavigationConfig(num_samples=config.num_samples, localisation=config.localisation)
+    navigation = NavigationConfig(num_samples=config.num_samples, localisation=config.localisation, radius=config.radius,
+                                  close_threshold=config.close_threshold)
     key = (config.policy, navigation)
     if _AGENT is None or _AGENT[0] != key:
         import torch
@@ -202,6 +208,8 @@ def collect_dagger(config: DaggerConfig, progress: bool = True) -> dict:
         "policy": str(config.policy),
         "localisation": config.localisation,
         "num_samples": config.num_samples,
+        "radius": config.radius,
+        "close_threshold": config.close_threshold,
         "trajectories": len(results),
         "frames": sum(r["frames"] for r in results),
         "metric_waypoint_spacing": waypoint_spacing(results),
