@@ -73,6 +73,9 @@ def _endpoint_r2_after_training(config: RunConfig, data: dict[str, torch.Tensor]
 @pytest.mark.slow
 def test_recipe_action_range_lets_the_action_head_fit_its_labels(generated):
     raw = training_config("strnet", generated, QuickstartBudget())
+    # The objective this gap was measured with (one noise draw, alpha 0.1, no mirroring, no action probe);
+    # the test is about the action range alone.
+    raw.update(alpha=0.1, noise_draws=1, flip_prob=0.0, aux_action_weight=0.0)
     recipe = RunConfig.from_mapping(raw)
     reference = RunConfig.from_mapping({**raw, "action_stats": {k: list(v) for k, v in DEFAULT_ACTION_STATS.items()}})
     data = _fixed_batch(recipe, 64)

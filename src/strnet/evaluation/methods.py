@@ -26,11 +26,12 @@ class Method:
 # cpu_strnet.yaml uses one spatio-temporal block (docs/design.md, "CPU training recipe").
 _ONE_BLOCK = {"gnn_layers": 1, "K_list": [8]}
 METHODS: tuple[Method, ...] = (
-    # ViNT: the presets' data has no yaw labels, and it cannot mask its goal.
-    Method("vint", "ViNT", "vint", {}, {"learn_angle": False}, {"goal_mask_prob": 0}),
+    # ViNT: the presets' data has no yaw labels, and it cannot mask its goal. The presets' action probe
+    # (aux_action_weight) belongs to the diffusion objective: ViNT and NaviBridger train without it.
+    Method("vint", "ViNT", "vint", {}, {"learn_angle": False}, {"goal_mask_prob": 0, "aux_action_weight": 0}),
     Method("nomad", "NoMaD", "nomad"),
     Method("nomad-0", "NoMaD-0", "nomad", {"context_size": 0}),
-    Method("navibridger", "NaviBridger", "navibridger", {"prior_policy": "gaussian"}),
+    Method("navibridger", "NaviBridger", "navibridger", {"prior_policy": "gaussian"}, {}, {"aux_action_weight": 0}),
     Method("strnet", "STRNet", "strnet", {}, _ONE_BLOCK),
     Method("strnet-no-sa", "STRNet w/o SA", "strnet", {"spatial_aggregation": False}, _ONE_BLOCK),
     Method("strnet-no-tf", "STRNet w/o TF", "strnet", {"temporal_fusion": False}, _ONE_BLOCK),

@@ -1,8 +1,10 @@
 # CPU training recipe for NoMaD on simulator data (strnet train -c cpu_nomad.yaml).
 #
-# Data: .venv/bin/strnet sim generate --out data --scenes 128 --image-size 32 32 --test-fraction 0.25
-# (writes data/strnet_sim and data/splits/strnet_sim; set metric_waypoint_spacing below to the value it
-# prints if it differs). Where this departs from the reference recipe (nomad.yaml), and why, is in
+# Data (17 minutes with 2 workers on a 2-core machine): .venv/bin/strnet sim generate --out data
+# --scenes 3000 --seed-start 100000 --min-length 3 --max-length 12 --image-size 32 32 --test-fraction 0.05
+# --split-excursions --workers 2 (writes data/strnet_sim and data/splits/strnet_sim; set
+# metric_waypoint_spacing below to the value it prints if it differs, and warmup_epochs=0.025 for data
+# this large). Where this departs from the reference recipe (nomad.yaml), and why, is in
 # docs/design.md, "CPU training recipe".
 project_name: strnet-cpu
 run_name: cpu-nomad
@@ -25,8 +27,19 @@ scheduler: cosine
 warmup: true
 warmup_epochs: 0.1
 ema_power: 0.5
-alpha: 0.1              # the reference's 1e-4 leaves the encoder no distance signal
+# The reference's 1e-4 leaves the encoder no distance signal; at 0.1 the distance term (~1.3) dwarfs the
+# noise term (~0.01) and the shared encoder learns distance alone (64 fixed samples: end-point R^2 after
+# 500 steps 0.64 at 0.1, 0.89 at 1e-3; the 60-minute runs behind this recipe used 0.01).
+alpha: 0.01
 goal_mask_prob: 0.25
+# Four (timestep, noise) draws per sample share one encoder pass (a step costs ~1.4x): on 64 fixed
+# samples the end-point R^2 after 300 steps was 0.78 with 8 draws and 0.12 with 1.
+noise_draws: 4
+flip_prob: 0.5          # mirror half the samples left-right (images, lateral labels, sin(yaw))
+# A direct regression of the clean action from the condition, by a training-only head: the denoiser
+# alone gave the condition a weak goal-to-action signal; with it the policies reached their first
+# closed-loop goals.
+aux_action_weight: 1.0
 # The range the diffusion head normalises action deltas (in units of metric_waypoint_spacing) into
 # [-1, 1]. The reference's [-2.5, -4]..[5, 4] suits real robots; the simulator's deltas lie in
 # [-0.1, 1.1] forward and [-1.1, 1.1] sideways (max_v / frame_rate bounds them), so with it they filled
