@@ -62,7 +62,7 @@ def training_config(arch: str, data_dir: Path, budget: QuickstartBudget) -> dict
     config.update(
         project_name="strnet-quickstart", run_name=f"quickstart-{arch}", seed=budget.seed, batch_size=budget.batch_size,
         max_minutes=budget.train_minutes, image_size=list(budget.image_size), datasets={DATASET: dataset},
-        cpu_threads=1,  # the two trainings run side by side
+        cpu_threads=1 if budget.workers > 1 else "auto",  # the two trainings run side by side
     )
     return config
 
