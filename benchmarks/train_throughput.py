@@ -27,6 +27,12 @@ OMP_WAIT_POLICY defaults to PASSIVE, as under the `strnet` command.
 
     .venv/bin/python benchmarks/train_throughput.py [--archs strnet nomad] [--image-sizes 32 96]
         [--batch-size 16] [--rounds 6] [--steps 2] [--modes eager fast] [--workers 0 2] [--device cpu|cuda]
+        [--recipe reference|cpu]
+
+--recipe cpu builds the models and objective of the shipped CPU presets (cpu_strnet.yaml, cpu_nomad.yaml:
+the light trunk, one graph block, 4 noise draws, the action probe) instead of the reference configs; the
+probe's forward and backward are timed, its few weights are not stepped by the optimiser (the trainer's
+are). This is what `strnet train -c cpu_strnet.yaml` and its torchrun form (the ddp2 rows) run.
 """
 
 from __future__ import annotations
@@ -67,11 +73,20 @@ MODES = {  # TrainConfig keys per mode; cpu_threads None = torch's default
 def run_config(arch: str, size: int, data: dict, args: argparse.Namespace, batch_size: int | None = None):
     from strnet.training.config import RunConfig
 
-    keys = dict(REFERENCE[arch], image_size=[size, size])
+    if args.recipe == "cpu":  # the shipped CPU preset of the architecture (cpu_strnet.yaml / cpu_nomad.yaml)
+        import yaml
+
+        from strnet.training.config import PRESETS_DIR
+
+        keys = yaml.safe_load((PRESETS_DIR / f"cpu_{arch}.yaml").read_text())
+        keys.pop("datasets")
+        keys["image_size"] = [size, size]
+    else:
+        keys = dict(REFERENCE[arch], image_size=[size, size], alpha=0.5 if arch == "vint" else 1e-4)
     if args.context_size is not None:
         keys["context_size"] = args.context_size
     return RunConfig.from_mapping({
-        **keys, "batch_size": batch_size or args.batch_size, "alpha": 0.5 if arch == "vint" else 1e-4,
+        **keys, "batch_size": batch_size or args.batch_size,
         "datasets": {"recon": {**data, "end_slack": 0, "negative_mining": True}},
     })
 
@@ -233,6 +248,8 @@ def load_line() -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--archs", nargs="+", default=["strnet", "nomad"], choices=sorted(REFERENCE))
+    parser.add_argument("--recipe", default="reference", choices=["reference", "cpu"],
+                        help="the models and objective: the reference configs, or the shipped CPU presets (strnet, nomad)")
     parser.add_argument("--image-sizes", type=int, nargs="+", default=[32, 96], help="square image sizes (ViNT too)")
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--rounds", type=int, default=6, help="measured rounds after one warm-up round")
@@ -244,6 +261,8 @@ def main() -> None:
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--keep-denormals", action="store_true", help="do not flush denormals to zero (the trainer flushes them on CPU)")
     args = parser.parse_args()
+    if args.recipe == "cpu" and set(args.archs) - {"strnet", "nomad"}:
+        parser.error(f"--recipe cpu: the CPU presets exist for strnet and nomad, not {sorted(set(args.archs) - {'strnet', 'nomad'})}")
     if "eager" not in args.modes:
         args.modes = ["eager"] + args.modes  # the baseline of every ratio
     device = torch.device(args.device)
