@@ -8,8 +8,9 @@
    (`strnet bench`), and print and save the comparison table and trajectory plots.
 
 Every stage runs the real command line in its own process (MiniWorld allows one renderer per
-process), `workers` of them at a time; each writes its output to OUT/logs/<stage>.log. The budget is tiny on purpose and printed with the results: these figures say the
-pipeline works end to end, not how the paper's models compare (docs/design.md, "Closed-loop benchmark", lists those).
+process), `workers` of them at a time; each writes its output to OUT/logs/<stage>.log. The budget
+is tiny on purpose and printed with the results: these figures say the pipeline works end to end,
+not how the paper's models compare (docs/design.md, "Closed-loop benchmark", lists those).
 """
 
 from __future__ import annotations
