@@ -164,7 +164,8 @@ def run_quickstart(out: Path, budget: QuickstartBudget) -> Path:
     total = time.perf_counter() - start
     budget_text = (
         f"Budget (not the paper's setting): {budget.scenes} generated scenes at {width}x{height}, "
-        f"{budget.train_minutes:g} min of CPU training per policy, the two side by side with one thread each, with the "
+        f"{budget.train_minutes:g} min of CPU training per policy, "
+        f"{'the two side by side with one thread each' if budget.workers > 1 else 'one after the other'}, with the "
         f"cpu_<arch>.yaml recipe (light convnet-small trunks; STRNet with one graph block; batch {budget.batch_size}, "
         f"seed {budget.seed}), {budget.episodes} episodes per task and environment, {budget.num_samples} action samples "
         f"per step. Wall time {total / 60:.1f} min."

@@ -24,7 +24,6 @@ from pathlib import Path
 import numpy as np
 
 from strnet.deploy.navigator import NavigatorConfig
-
 from strnet.sim.expert import NoiseConfig
 from strnet.sim.seeds import check_data_seed
 
