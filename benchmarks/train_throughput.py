@@ -27,7 +27,7 @@ OMP_WAIT_POLICY defaults to PASSIVE, as under the `strnet` command.
 
     .venv/bin/python benchmarks/train_throughput.py [--archs strnet nomad] [--image-sizes 32 96]
         [--batch-size 16] [--rounds 6] [--steps 2] [--modes eager fast] [--workers 0 2] [--device cpu|cuda]
-        [--recipe reference|cpu]
+        [--recipe reference|cpu] [--set KEY=VALUE ...]
 
 --recipe cpu builds the models and objective of the shipped CPU presets (cpu_strnet.yaml, cpu_nomad.yaml:
 the light trunk, one graph block, 4 noise draws, the action probe) instead of the reference configs; the
@@ -85,6 +85,10 @@ def run_config(arch: str, size: int, data: dict, args: argparse.Namespace, batch
         keys = dict(REFERENCE[arch], image_size=[size, size], alpha=0.5 if arch == "vint" else 1e-4)
     if args.context_size is not None:
         keys["context_size"] = args.context_size
+    if args.set:  # config keys every model overrides, as `strnet train KEY=VALUE`
+        from strnet.training.config import apply_overrides
+
+        keys = apply_overrides(keys, args.set)
     return RunConfig.from_mapping({
         **keys, "batch_size": batch_size or args.batch_size,
         "datasets": {"recon": {**data, "end_slack": 0, "negative_mining": True}},
@@ -258,6 +262,8 @@ def main() -> None:
     parser.add_argument("--workers", type=int, nargs="*", default=[], help="also measure the data loader with these worker counts")
     parser.add_argument("--loader-batches", type=int, default=20)
     parser.add_argument("--context-size", type=int, default=None)
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                        help="config keys for every model, as strnet train's overrides (e.g. obs_encoder=convnet-tiny)")
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--keep-denormals", action="store_true", help="do not flush denormals to zero (the trainer flushes them on CPU)")
     args = parser.parse_args()
@@ -278,6 +284,7 @@ def main() -> None:
     if device.type == "cuda":
         machine += f", {torch.cuda.get_device_name()}"
     print(f"machine: {machine}; device {device}, batch {args.batch_size}, {args.rounds} rounds x {args.steps} steps per mode")
+    print(f"recipe: {args.recipe}" + (f", overrides: {' '.join(args.set)}" if args.set else ""))
     rows, loaders = [], []
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)

@@ -15,7 +15,7 @@ VARIANTS = [(arch, {}) for arch in list_policies()] + [
     ("strnet", {"temporal_fusion": False}),
     ("strnet", {"spatial_aggregation": False, "temporal_fusion": False}),
     ("nomad", {"context_size": 0}),
-] + [(arch, {"obs_encoder": "convnet-small"}) for arch in list_policies()] + [
+] + [(arch, {"obs_encoder": trunk}) for arch in list_policies() for trunk in ("convnet-small", "convnet-tiny")] + [
     (arch, {"obs_encoder": "convnet-small", "trunk_norm": norm}) for arch in list_policies() for norm in ("batch", "group")
 ] + [("nomad", {"trunk_norm": "batch"})] + [
     (arch, {"obs_encoder": "convnet-small", "goal_frames": 2}) for arch in list_policies()

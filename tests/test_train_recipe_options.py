@@ -4,6 +4,9 @@
   diffusion term is the mean of the K single-draw terms.
 * `flip_prob: p` mirrors a training sample left-right with probability p: every frame and the goal
   image flipped, the lateral coordinates of the labels negated, the distance unchanged.
+* `far_goal_prob: p` gives a training sample, with probability p, a goal from its own trajectory that
+  lies at least `far_goal_behind` categories behind it or beyond the largest category ahead,
+  labelled as a negative.
 """
 
 from __future__ import annotations
@@ -78,6 +81,44 @@ def test_flip_prob_out_of_range_names_the_key(dataset):
         RunConfig.from_mapping(tiny_config("nomad", dataset, flip_prob=1.5))
     with pytest.raises(ValueError, match="noise_draws"):
         RunConfig.from_mapping(tiny_config("nomad", dataset, noise_draws=0))
+
+
+def test_far_goals_come_from_the_own_trajectory_outside_the_trained_range(dataset):
+    plain = RunConfig.from_mapping(tiny_config("nomad", dataset))
+    far = RunConfig.from_mapping(tiny_config("nomad", dataset, far_goal_prob=1.0, far_goal_behind=3))
+    a, b = build_datasets(plain.datasets, plain.sampling, "train"), build_datasets(far.datasets, far.sampling, "train")
+    largest = b.datasets[0].max_dist_cat  # 10: the tiny config's distance range, waypoint spacing 1
+    assert largest == 10
+    for i in range(len(b)):
+        x, y = a[i], b[i]
+        torch.testing.assert_close(y["obs_image"], x["obs_image"])  # the observation and its labels stay
+        torch.testing.assert_close(y["actions"], x["actions"])
+        t, goal = int(y["current_index"]), int(y["goal_index"])
+        # Every tiny trajectory is 40 frames and samples start at frame 1 (context 1), so each has a far
+        # frame behind (t >= 3) or ahead (t + 11 < 40): every draw is far.
+        assert y["goal_trajectory"] == y["trajectory"] and bool(y["goal_is_negative"])
+        assert goal <= t - 3 or goal >= t + largest + 1, (t, goal)
+        assert int(y["distance"]) == largest and float(y["action_mask"]) == 0.0
+        assert torch.equal(y["goal_pos"], torch.zeros(2))
+    # Both sides are drawn; the test split and a probability of 0 keep the reference's goals.
+    offsets = [int(b[i]["goal_index"]) - int(b[i]["current_index"]) for i in range(len(b))]
+    assert min(offsets) < 0 < max(offsets)
+    test_plain, test_far = build_datasets(plain.datasets, plain.sampling, "test"), build_datasets(far.datasets, far.sampling, "test")
+    assert [int(test_far[i]["goal_index"]) for i in range(len(test_far))] == [int(test_plain[i]["goal_index"]) for i in range(len(test_plain))]
+    zero = RunConfig.from_mapping(tiny_config("nomad", dataset, far_goal_prob=0.0))
+    c = build_datasets(zero.datasets, zero.sampling, "train")
+    assert all(int(c[i]["goal_index"]) == int(a[i]["goal_index"]) for i in range(len(a)))
+    half = RunConfig.from_mapping(tiny_config("nomad", dataset, far_goal_prob=0.3))
+    d = build_datasets(half.datasets, half.sampling, "train")
+    share = sum(int(d[i]["goal_index"]) != int(a[i]["goal_index"]) or d[i]["goal_trajectory"] != a[i]["goal_trajectory"] for i in range(len(a))) / len(a)
+    assert 0.15 < share < 0.45
+
+
+def test_far_goal_keys_out_of_range_name_the_key(dataset):
+    with pytest.raises(ValueError, match="far_goal_prob"):
+        RunConfig.from_mapping(tiny_config("nomad", dataset, far_goal_prob=-0.1))
+    with pytest.raises(ValueError, match="far_goal_behind"):
+        RunConfig.from_mapping(tiny_config("nomad", dataset, far_goal_behind=0))
 
 
 def test_aux_action_weight_adds_a_probe_regression_of_x0(dataset):

@@ -30,7 +30,7 @@ DATA_CONFIG_RESOURCE = "data_config.yaml"
 
 # The policy's keys that say how samples are cut (the policy config is their one source).
 POLICY_KEYS = ("context_size", "len_traj_pred", "learn_angle", "image_size")
-_SAMPLING_KEYS = {*POLICY_KEYS, "normalize", "context_type", "flip_prob"}
+_SAMPLING_KEYS = {*POLICY_KEYS, "normalize", "context_type", "flip_prob", "far_goal_prob", "far_goal_behind"}
 # The sections of a training YAML read as distance ranges: {"min_dist_cat", "max_dist_cat"} each.
 _DISTANCE_SECTIONS = {"distance": "", "action": "action"}
 # Every top-level key of a training YAML that `SamplingConfig.from_training_config` reads.
@@ -123,6 +123,12 @@ class SamplingConfig:
     cache_dir: str | None = None
     # Chance that a training sample is mirrored left-right (frames, goal, lateral labels); 0 = the reference.
     flip_prob: float = 0.0
+    # Chance that a training sample's goal is a far frame of its own trajectory, labelled as a negative
+    # (the largest category, action mask 0): at least `far_goal_behind` categories behind the current
+    # frame, or beyond the largest category ahead. 0 = the reference, whose positives are all ahead
+    # and within the range (docs/design.md, "Far goals").
+    far_goal_prob: float = 0.0
+    far_goal_behind: int = 10
 
     def __post_init__(self) -> None:
         owner = "SamplingConfig"
@@ -144,6 +150,9 @@ class SamplingConfig:
         validation.integer(owner, "seed", self.seed, 0)
         if isinstance(self.flip_prob, bool) or not isinstance(self.flip_prob, (int, float)) or not 0 <= self.flip_prob <= 1:
             validation.fail(owner, "flip_prob", self.flip_prob, "a number in [0, 1]")
+        if isinstance(self.far_goal_prob, bool) or not isinstance(self.far_goal_prob, (int, float)) or not 0 <= self.far_goal_prob <= 1:
+            validation.fail(owner, "far_goal_prob", self.far_goal_prob, "a number in [0, 1]")
+        validation.integer(owner, "far_goal_behind", self.far_goal_behind, 1)
         validation.optional_path(owner, "cache_dir", self.cache_dir)
 
     @classmethod

@@ -21,6 +21,13 @@ negative's `goal_pos` is zeros (the reference mixes the other trajectory's frame
 current trajectory's poses); and goal draws no longer depend on NumPy's global state, which DataLoader
 workers inherit identically.
 
+Our option (`far_goal_prob`, default 0, training split only): with that chance a sample's goal is a
+far frame of its own trajectory, at least `far_goal_behind` categories behind the current frame or
+beyond the largest category ahead, labelled like a negative (largest category, action mask 0,
+`goal_is_negative` true). The navigator ranks map nodes behind the robot and up to its radius ahead,
+which the reference's labels never show the distance head (docs/design.md, "Far goals"). A sample
+whose trajectory has no frame that far keeps its normal draw.
+
 The sample dict: `obs_image`, `goal_image` float32 images (ImageNet-normalised unless
 `normalize_images` is off); `actions` (L, 2) or (L, 4) float32; `distance` () int64; `action_mask`
 () float32; `goal_pos` (2,) float32; `dataset_index` () int64; provenance: `trajectory` (str),
@@ -134,6 +141,9 @@ class GNMDataset(Dataset):
     def draw_goal(self, i: int) -> tuple[int, int, bool]:
         """The goal of sample i: (goal trajectory id, goal frame, is_negative); deterministic in (seed, epoch, i)."""
         traj, t, max_cat = (int(v) for v in self.index.rows[i // self.dataset.goals_per_obs])
+        far = self.draw_far_goal(i, traj, t)
+        if far is not None:
+            return traj, far, True
         rng = np.random.default_rng((self.sampling.seed, self.epoch, i))
         choices = goal_choices(max_cat, self.sampling.min_dist_cat, self.dataset.negative_mining)
         offset = choices[int(rng.integers(len(choices)))]
@@ -146,6 +156,23 @@ class GNMDataset(Dataset):
             other += stop - start  # skip the current trajectory's frames
         goal_traj, goal_frame = table.locate(other)
         return goal_traj, goal_frame, True
+
+    def draw_far_goal(self, i: int, traj: int, t: int) -> int | None:
+        """A far frame of trajectory `traj` for sample i (see the module docstring), or None: not drawn,
+        not the training split, or the trajectory has no frame far enough from t."""
+        sampling, ws = self.sampling, self.dataset.waypoint_spacing
+        if self.split != "train" or sampling.far_goal_prob <= 0:
+            return None
+        rng = np.random.default_rng((sampling.seed, self.epoch, i, 2))  # a stream of its own: other draws unchanged
+        if rng.uniform() >= sampling.far_goal_prob:
+            return None
+        behind = max(0, t - sampling.far_goal_behind * ws + 1)  # frames 0 .. t - far_goal_behind * ws
+        ahead_first = t + (self.max_dist_cat + 1) * ws
+        ahead = max(0, self.index.table.length(traj) - ahead_first)
+        if behind + ahead == 0:
+            return None
+        k = int(rng.integers(behind + ahead))
+        return k if k < behind else ahead_first + k - behind
 
     def __getitem__(self, i: int) -> dict[str, Any]:
         if not 0 <= i < len(self):

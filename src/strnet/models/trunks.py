@@ -4,8 +4,9 @@ A trunk maps images (N, C, H, W) to pooled features (N, num_features). The refer
 default everywhere, is EfficientNet-B0 (`efficientnet-b0`; any `efficientnet-bN` of
 efficientnet-pytorch works). `convnet-small` is a light alternative for CPU training: four strided
 3x3 convolution stages (32, 64, 128, 256 channels, each conv + normalisation + SiLU twice) and global
-average pooling, 256 features. It has no official checkpoint layout; a policy built with it saves
-and loads through strnet's own checkpoints only. The same key and trunk apply to STRNet, NoMaD and
+average pooling, 256 features; `convnet-tiny` is the same with half the channels (16 ... 128, 128
+features), about a quarter of the FLOPs. They have no official checkpoint layout; a policy built with
+one saves and loads through strnet's own checkpoints only. The same key and trunk apply to STRNet, NoMaD and
 ViNT alike, so a comparison made with it stays a like-for-like comparison.
 """
 
@@ -21,15 +22,14 @@ TRUNKS: Registry = Registry("image trunk (obs_encoder)")
 
 
 class SmallConvTrunk(nn.Module):
-    """Strided conv stages + global average pooling: (N, C, H, W) -> (N, 256)."""
+    """Strided conv stages + global average pooling: (N, C, H, W) -> (N, stage_channels[-1])."""
 
-    stage_channels = (32, 64, 128, 256)
-
-    def __init__(self, in_channels: int, group_norm: bool = True, dropout: bool = False) -> None:
+    def __init__(self, in_channels: int, group_norm: bool = True, dropout: bool = False,
+                 stage_channels: tuple[int, ...] = (32, 64, 128, 256)) -> None:
         super().__init__()
         layers: list[nn.Module] = []
         previous = in_channels
-        for channels in self.stage_channels:
+        for channels in stage_channels:
             for stride, inputs in ((2, previous), (1, channels)):
                 layers += [
                     nn.Conv2d(inputs, channels, 3, stride=stride, padding=1, bias=False),
@@ -51,6 +51,11 @@ class SmallConvTrunk(nn.Module):
 @TRUNKS.register("convnet-small")
 def _small_convnet(in_channels: int, group_norm: bool, dropout: bool) -> nn.Module:
     return SmallConvTrunk(in_channels, group_norm, dropout)
+
+
+@TRUNKS.register("convnet-tiny")
+def _tiny_convnet(in_channels: int, group_norm: bool, dropout: bool) -> nn.Module:
+    return SmallConvTrunk(in_channels, group_norm, dropout, stage_channels=(16, 32, 64, 128))
 
 
 def is_known_trunk(name: str) -> bool:
