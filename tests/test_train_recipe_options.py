@@ -6,7 +6,8 @@
   image flipped, the lateral coordinates of the labels negated, the distance unchanged.
 * `far_goal_prob: p` gives a training sample, with probability p, a goal from its own trajectory that
   lies at least `far_goal_behind` categories behind it or beyond the largest category ahead,
-  labelled as a negative.
+  labelled as a negative; `passed_goal_prob: p` one 1 .. `passed_goal_range` categories behind it,
+  labelled 0.
 """
 
 from __future__ import annotations
@@ -114,11 +115,36 @@ def test_far_goals_come_from_the_own_trajectory_outside_the_trained_range(datase
     assert 0.15 < share < 0.45
 
 
+def test_passed_goals_lie_just_behind_and_are_labelled_zero(dataset):
+    plain = RunConfig.from_mapping(tiny_config("nomad", dataset))
+    passed = RunConfig.from_mapping(tiny_config("nomad", dataset, passed_goal_prob=1.0, passed_goal_range=4))
+    a, b = build_datasets(plain.datasets, plain.sampling, "train"), build_datasets(passed.datasets, passed.sampling, "train")
+    behind = set()
+    for i in range(len(b)):
+        x, y = a[i], b[i]
+        torch.testing.assert_close(y["actions"], x["actions"])
+        t, goal = int(y["current_index"]), int(y["goal_index"])
+        assert y["goal_trajectory"] == y["trajectory"] and not bool(y["goal_is_negative"])
+        assert 1 <= t - goal <= 4, (t, goal)  # every sample has a frame behind it (t >= 1)
+        assert int(y["distance"]) == 0 and float(y["action_mask"]) == 0.0
+        assert float(y["goal_pos"][0]) <= 0.0  # behind the robot (the tiny trajectories drive forward)
+        behind.add(t - goal)
+    assert behind == {1, 2, 3, 4}
+    mixed = RunConfig.from_mapping(tiny_config("nomad", dataset, far_goal_prob=0.5, passed_goal_prob=0.5, far_goal_behind=5))
+    c = build_datasets(mixed.datasets, mixed.sampling, "train")
+    kinds = {("far" if bool(c[i]["goal_is_negative"]) else "passed") for i in range(len(c))}
+    assert kinds == {"far", "passed"}
+
+
 def test_far_goal_keys_out_of_range_name_the_key(dataset):
     with pytest.raises(ValueError, match="far_goal_prob"):
         RunConfig.from_mapping(tiny_config("nomad", dataset, far_goal_prob=-0.1))
     with pytest.raises(ValueError, match="far_goal_behind"):
         RunConfig.from_mapping(tiny_config("nomad", dataset, far_goal_behind=0))
+    with pytest.raises(ValueError, match="passed_goal_prob"):
+        RunConfig.from_mapping(tiny_config("nomad", dataset, far_goal_prob=0.6, passed_goal_prob=0.6))
+    with pytest.raises(ValueError, match="passed_goal_range"):
+        RunConfig.from_mapping(tiny_config("nomad", dataset, passed_goal_range=0))
 
 
 def test_aux_action_weight_adds_a_probe_regression_of_x0(dataset):

@@ -27,6 +27,9 @@ beyond the largest category ahead, labelled like a negative (largest category, a
 `goal_is_negative` true). The navigator ranks map nodes behind the robot and up to its radius ahead,
 which the reference's labels never show the distance head (docs/design.md, "Far goals"). A sample
 whose trajectory has no frame that far keeps its normal draw.
+`passed_goal_prob` (default 0) likewise draws a goal 1 .. `passed_goal_range` categories behind the
+current frame, a goal the robot has just passed, labelled 0 (action mask 0). One uniform draw picks a
+far goal, a passed goal or the normal draw.
 
 The sample dict: `obs_image`, `goal_image` float32 images (ImageNet-normalised unless
 `normalize_images` is off); `actions` (L, 2) or (L, 4) float32; `distance` () int64; `action_mask`
@@ -141,9 +144,9 @@ class GNMDataset(Dataset):
     def draw_goal(self, i: int) -> tuple[int, int, bool]:
         """The goal of sample i: (goal trajectory id, goal frame, is_negative); deterministic in (seed, epoch, i)."""
         traj, t, max_cat = (int(v) for v in self.index.rows[i // self.dataset.goals_per_obs])
-        far = self.draw_far_goal(i, traj, t)
-        if far is not None:
-            return traj, far, True
+        own = self.draw_own_goal(i, traj, t)
+        if own is not None:
+            return (traj, *own)
         rng = np.random.default_rng((self.sampling.seed, self.epoch, i))
         choices = goal_choices(max_cat, self.sampling.min_dist_cat, self.dataset.negative_mining)
         offset = choices[int(rng.integers(len(choices)))]
@@ -157,22 +160,26 @@ class GNMDataset(Dataset):
         goal_traj, goal_frame = table.locate(other)
         return goal_traj, goal_frame, True
 
-    def draw_far_goal(self, i: int, traj: int, t: int) -> int | None:
-        """A far frame of trajectory `traj` for sample i (see the module docstring), or None: not drawn,
-        not the training split, or the trajectory has no frame far enough from t."""
+    def draw_own_goal(self, i: int, traj: int, t: int) -> tuple[int, bool] | None:
+        """(frame, is_negative) of a far or a passed goal in trajectory `traj` for sample i (see the module
+        docstring), or None: not drawn, not the training split, or the trajectory has no such frame."""
         sampling, ws = self.sampling, self.dataset.waypoint_spacing
-        if self.split != "train" or sampling.far_goal_prob <= 0:
+        if self.split != "train" or sampling.far_goal_prob + sampling.passed_goal_prob <= 0:
             return None
         rng = np.random.default_rng((sampling.seed, self.epoch, i, 2))  # a stream of its own: other draws unchanged
-        if rng.uniform() >= sampling.far_goal_prob:
+        u = rng.uniform()
+        if u >= sampling.far_goal_prob + sampling.passed_goal_prob:
             return None
+        if u >= sampling.far_goal_prob:  # a passed goal, 1 .. passed_goal_range categories behind
+            steps = min(sampling.passed_goal_range, t // ws)
+            return (t - int(rng.integers(1, steps + 1)) * ws, False) if steps > 0 else None
         behind = max(0, t - sampling.far_goal_behind * ws + 1)  # frames 0 .. t - far_goal_behind * ws
         ahead_first = t + (self.max_dist_cat + 1) * ws
         ahead = max(0, self.index.table.length(traj) - ahead_first)
         if behind + ahead == 0:
             return None
         k = int(rng.integers(behind + ahead))
-        return k if k < behind else ahead_first + k - behind
+        return (k if k < behind else ahead_first + k - behind), True
 
     def __getitem__(self, i: int) -> dict[str, Any]:
         if not 0 <= i < len(self):
@@ -192,7 +199,7 @@ class GNMDataset(Dataset):
             distance = distance_label(t, None, ws, self.max_dist_cat)
         else:
             goal_pos = goal_position_label(poses.position, poses.yaw, t, goal_frame, self.scale)
-            distance = distance_label(t, goal_frame, ws, self.max_dist_cat)
+            distance = 0 if goal_frame < t else distance_label(t, goal_frame, ws, self.max_dist_cat)  # < t: passed
         mask = action_mask_label(distance, negative, sampling.min_action_distance, sampling.max_action_distance)
         if self.split == "train" and sampling.flip_prob > 0:
             if np.random.default_rng((sampling.seed, self.epoch, i, 1)).uniform() < sampling.flip_prob:
