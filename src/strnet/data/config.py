@@ -30,7 +30,8 @@ DATA_CONFIG_RESOURCE = "data_config.yaml"
 
 # The policy's keys that say how samples are cut (the policy config is their one source).
 POLICY_KEYS = ("context_size", "len_traj_pred", "learn_angle", "image_size")
-_SAMPLING_KEYS = {*POLICY_KEYS, "normalize", "context_type", "flip_prob", "far_goal_prob", "far_goal_behind", "passed_goal_prob", "passed_goal_range"}
+_SAMPLING_KEYS = {*POLICY_KEYS, "normalize", "context_type", "flip_prob",
+                  "far_goal_prob", "far_goal_behind", "passed_goal_prob", "passed_goal_range"}
 # The sections of a training YAML read as distance ranges: {"min_dist_cat", "max_dist_cat"} each.
 _DISTANCE_SECTIONS = {"distance": "", "action": "action"}
 # Every top-level key of a training YAML that `SamplingConfig.from_training_config` reads.
@@ -155,11 +156,9 @@ class SamplingConfig:
         validation.integer(owner, "seed", self.seed, 0)
         if isinstance(self.flip_prob, bool) or not isinstance(self.flip_prob, (int, float)) or not 0 <= self.flip_prob <= 1:
             validation.fail(owner, "flip_prob", self.flip_prob, "a number in [0, 1]")
-        if isinstance(self.far_goal_prob, bool) or not isinstance(self.far_goal_prob, (int, float)) or not 0 <= self.far_goal_prob <= 1:
-            validation.fail(owner, "far_goal_prob", self.far_goal_prob, "a number in [0, 1]")
+        self.far_goal_prob = validation.number(owner, "far_goal_prob", self.far_goal_prob, 0, 1)
+        self.passed_goal_prob = validation.number(owner, "passed_goal_prob", self.passed_goal_prob, 0, 1)
         validation.integer(owner, "far_goal_behind", self.far_goal_behind, 1)
-        if isinstance(self.passed_goal_prob, bool) or not isinstance(self.passed_goal_prob, (int, float)) or not 0 <= self.passed_goal_prob <= 1:
-            validation.fail(owner, "passed_goal_prob", self.passed_goal_prob, "a number in [0, 1]")
         validation.integer(owner, "passed_goal_range", self.passed_goal_range, 1)
         if self.far_goal_prob + self.passed_goal_prob > 1:
             validation.fail(owner, "passed_goal_prob", self.passed_goal_prob, f"at most 1 - far_goal_prob = {1 - self.far_goal_prob}")
