@@ -74,11 +74,10 @@ def run_config(arch: str, size: int, data: dict, args: argparse.Namespace, batch
     from strnet.training.config import RunConfig
 
     if args.recipe == "cpu":  # the shipped CPU preset of the architecture (cpu_strnet.yaml / cpu_nomad.yaml)
-        import yaml
-
+        from strnet.config import read_yaml
         from strnet.training.config import PRESETS_DIR
 
-        keys = yaml.safe_load((PRESETS_DIR / f"cpu_{arch}.yaml").read_text())
+        keys = read_yaml(PRESETS_DIR / f"cpu_{arch}.yaml")
         keys.pop("datasets")
         keys["image_size"] = [size, size]
     else:
