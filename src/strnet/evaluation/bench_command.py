@@ -47,6 +47,8 @@ def register(subparsers) -> None:
     p.add_argument("--arrival-threshold", type=float, default=None,
                    help="policy agents: declare arrival only when the last node is the closest and its predicted distance "
                         "is below this (default: the reference's rule, the last node being the closest)")
+    p.add_argument("--node-spacing", type=float, default=None,
+                   help="metres between topological-map nodes along each route (default: the task's, 1 m)")
     p.add_argument("--plots", type=int, default=6, help="episodes plotted per task and environment (0: none)")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads for a policy (1 avoids contention with the software renderer's threads)")
@@ -105,7 +107,8 @@ def run(args) -> int:
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
     names = TASKS.names() if args.task == ["all"] else args.task
-    tasks = [build_task(name, env, episodes=args.episodes) for name in names for env in args.env]
+    spacing = {} if args.node_spacing is None else {"node_spacing": args.node_spacing}
+    tasks = [build_task(name, env, episodes=args.episodes, **spacing) for name in names for env in args.env]
     if args.threads < 1:
         raise ValueError(f"--threads must be >= 1, got {args.threads}")
     import torch
@@ -137,6 +140,8 @@ def run(args) -> int:
         with open(out / "episodes.jsonl", "w") as f:
             records = run_tasks(sim, agent, tasks, on_record=lambda r: (f.write(json.dumps(r) + "\n"), f.flush()),
                                 progress=not args.no_progress)
+    if args.node_spacing is not None:
+        label += f", nodes every {args.node_spacing:g} m"
     rows = write_summary(out, records, title=f"strnet bench: {label}", localisation=agent.localisation)
     if args.plots > 0:
         for task in tasks:
