@@ -284,9 +284,27 @@ def test_health_answers_within_100_ms_under_load():
     a CPU shared with other jobs, at nice 19, that alone can exceed 100 ms). The 100 ms bound is
     asserted on every probe when that delay stays below 20 ms, else on the 99th percentile; either
     way no probe may wait anywhere near as long as the batch takes.
+
+    The test runs inside a pytest worker whose heap holds every earlier test's objects; a full garbage
+    collection over it stops every thread of the process for as long as it takes (0.55 s over 3 million
+    small containers here). `strnet serve` runs in a process of its own, so those objects are frozen out
+    of the collector for the test (`gc.freeze`), and the longest collection pause is reported.
     """
+    import gc
     import subprocess
     import sys
+
+    pauses, started_at = [0.0], [0.0]
+
+    def time_collections(phase: str, info: dict) -> None:
+        if phase == "start":
+            started_at[0] = time.perf_counter()
+        else:
+            pauses[0] = max(pauses[0], time.perf_counter() - started_at[0])
+
+    gc.collect()
+    gc.freeze()
+    gc.callbacks.append(time_collections)
 
     backend = TorchBackend(tiny_policy("nomad"))
     policy_server = PolicyServer(backend, navdp_config(num_samples=2), topomaps={"route": Topomap.from_frames(frames(3, seed=9))})
@@ -333,11 +351,14 @@ def test_health_answers_within_100_ms_under_load():
         latencies = np.asarray(latencies)
         print(f"/health under load: {len(latencies)} probes over {seconds:.2f} s, max {latencies.max() * 1e3:.1f} ms, "
               f"p99 {np.quantile(latencies, 0.99) * 1e3:.1f} ms, median {np.median(latencies) * 1e3:.1f} ms; "
-              f"{results['clients'].count(200)} small requests; OS wake-up delay up to {os_delay * 1e3:.1f} ms")
+              f"{results['clients'].count(200)} small requests; OS wake-up delay up to {os_delay * 1e3:.1f} ms; "
+              f"longest garbage-collection pause {pauses[0] * 1e3:.1f} ms")
         bounded = latencies.max() if os_delay < 0.02 else np.quantile(latencies, 0.99)
-        assert bounded < 0.1, np.sort(latencies)[-5:]
+        assert bounded < 0.1, (np.sort(latencies)[-5:], f"OS delay {os_delay:.3f} s, gc pause {pauses[0]:.3f} s")
         assert latencies.max() < min(1.0, seconds / 4)
     finally:
+        gc.callbacks.remove(time_collections)
+        gc.unfreeze()
         if heartbeat.poll() is None:
             heartbeat.kill()
         httpd.shutdown()
