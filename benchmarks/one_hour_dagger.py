@@ -19,8 +19,8 @@ wall time; OUT/logs holds their output. The last run folder is the policy to ben
     .venv/bin/strnet bench --policy runs/hour_dagger/train_2 --task basic --image-size 32 32 --out bench/hour_dagger
 
 --data is the folder of `strnet sim generate` (the README's 3,000-scene command). --steps sets each
-stage's `max_steps` (its cosine schedule ends there; 190 steps of 32 per minute were measured on both
-cores of the 2-core machine), --minutes its `max_minutes`, whichever comes first ends the stage.
+stage's `max_steps` (its cosine schedule ends there; 140-190 steps of 32 per minute were measured on
+both cores of the 2-core machine), --minutes its `max_minutes`, whichever comes first ends the stage.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ import sys
 import time
 from pathlib import Path
 
-import yaml
+from strnet.data.config import load_data_config, metric_waypoint_spacing
 
 
 def dataset_overrides(name: str, folder: Path, spacing: float, with_test: bool) -> list[str]:
@@ -44,16 +44,6 @@ def dataset_overrides(name: str, folder: Path, spacing: float, with_test: bool) 
     if with_test:
         keys.append(f"datasets.{name}.test={folder / 'splits' / name / 'test'}")
     return keys
-
-
-def read_spacing(folder: Path, name: str) -> float:
-    config_path = folder / "data_config.yaml"
-    if not config_path.exists():
-        raise SystemExit(f"{config_path} not found: --data must be a folder written by strnet sim generate")
-    config = yaml.safe_load(config_path.read_text()) or {}
-    if name not in config:
-        raise SystemExit(f"{config_path} has no entry {name!r} (entries: {sorted(config)})")
-    return float(config[name]["metric_waypoint_spacing"])
 
 
 def run_stage(name: str, command: list[str], out: Path, env: dict[str, str]) -> float:
@@ -98,7 +88,7 @@ def main() -> None:
     (out / "logs").mkdir(parents=True, exist_ok=True)
     bin_dir = Path(sys.executable).parent
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    spacing = read_spacing(args.data, args.data_name)
+    spacing = metric_waypoint_spacing(args.data_name, load_data_config(args.data / "data_config.yaml"))
     data = dataset_overrides(args.data_name, args.data.resolve(), spacing, with_test=True)
     summary_path = out / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {"stages": {}}

@@ -302,14 +302,13 @@ def test_health_answers_within_100_ms_under_load():
         else:
             pauses[0] = max(pauses[0], time.perf_counter() - started_at[0])
 
-    gc.collect()
-    gc.freeze()
-    gc.callbacks.append(time_collections)
-
     backend = TorchBackend(tiny_policy("nomad"))
     policy_server = PolicyServer(backend, navdp_config(num_samples=2), topomaps={"route": Topomap.from_frames(frames(3, seed=9))})
     httpd, url = _start(policy_server)
     heartbeat = subprocess.Popen([sys.executable, "-c", _HEARTBEAT], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    gc.collect()
+    gc.freeze()
+    gc.callbacks.append(time_collections)
     try:
         batch = 12
         _post_json(url + "/navigator_reset", {"batch_size": batch})

@@ -105,7 +105,7 @@ class EpisodeLoop:
             "collisions": int(measures["collisions"].value()),
             "path_length": measures["path_length"].value(),
             "shortest_path": episode.shortest_path,
-            "nodes": int(len(episode.nodes)),
+            "nodes": len(episode.nodes),
             "spl": measures["spl"].value() if success else 0.0,
             "final_distance": distance,
             "agent_time_s": agent_time,
