@@ -7,7 +7,7 @@
 * `far_goal_prob: p` gives a training sample, with probability p, a goal from its own trajectory that
   lies at least `far_goal_behind` categories behind it or beyond the largest category ahead,
   labelled as a negative; `passed_goal_prob: p` one 1 .. `passed_goal_range` categories behind it,
-  labelled 0.
+  labelled 0 or, with `passed_goal_label: behind`, by the categories it lies behind.
 """
 
 from __future__ import annotations
@@ -134,6 +134,23 @@ def test_passed_goals_lie_just_behind_and_are_labelled_zero(dataset):
     c = build_datasets(mixed.datasets, mixed.sampling, "train")
     kinds = {("far" if bool(c[i]["goal_is_negative"]) else "passed") for i in range(len(c))}
     assert kinds == {"far", "passed"}
+
+
+def test_passed_goals_labelled_behind_carry_their_distance(dataset):
+    zero = RunConfig.from_mapping(tiny_config("nomad", dataset, passed_goal_prob=1.0, passed_goal_range=4))
+    behind = RunConfig.from_mapping(tiny_config("nomad", dataset, passed_goal_prob=1.0, passed_goal_range=4,
+                                                passed_goal_label="behind"))
+    a, b = build_datasets(zero.datasets, zero.sampling, "train"), build_datasets(behind.datasets, behind.sampling, "train")
+    labels = set()
+    for i in range(len(b)):
+        x, y = a[i], b[i]
+        assert int(y["goal_index"]) == int(x["goal_index"]) and int(x["distance"]) == 0  # the same draws
+        t, goal = int(y["current_index"]), int(y["goal_index"])
+        assert int(y["distance"]) == t - goal and float(y["action_mask"]) == 0.0  # waypoint spacing 1
+        labels.add(int(y["distance"]))
+    assert labels == {1, 2, 3, 4}
+    with pytest.raises(ValueError, match="passed_goal_label.*zero, behind"):
+        RunConfig.from_mapping(tiny_config("nomad", dataset, passed_goal_prob=0.2, passed_goal_label="mirror"))
 
 
 def test_far_goal_keys_out_of_range_name_the_key(dataset):

@@ -31,7 +31,9 @@ DATA_CONFIG_RESOURCE = "data_config.yaml"
 # The policy's keys that say how samples are cut (the policy config is their one source).
 POLICY_KEYS = ("context_size", "len_traj_pred", "learn_angle", "image_size")
 _SAMPLING_KEYS = {*POLICY_KEYS, "normalize", "context_type", "flip_prob",
-                  "far_goal_prob", "far_goal_behind", "passed_goal_prob", "passed_goal_range"}
+                  "far_goal_prob", "far_goal_behind", "passed_goal_prob", "passed_goal_range", "passed_goal_label"}
+# How a passed goal is labelled (SamplingConfig.passed_goal_label).
+PASSED_GOAL_LABELS = ("zero", "behind")
 # The sections of a training YAML read as distance ranges: {"min_dist_cat", "max_dist_cat"} each.
 _DISTANCE_SECTIONS = {"distance": "", "action": "action"}
 # Every top-level key of a training YAML that `SamplingConfig.from_training_config` reads.
@@ -131,10 +133,13 @@ class SamplingConfig:
     far_goal_prob: float = 0.0
     far_goal_behind: int = 10
     # Chance that a training sample's goal is a frame of its own trajectory 1 .. `passed_goal_range`
-    # categories behind the current frame, a goal already passed: labelled 0 (its temporal distance
-    # clipped at zero), action mask 0. 0 = the reference (docs/design.md, "Far goals").
+    # categories behind the current frame, a goal already passed, action mask 0. 0 = the reference
+    # (docs/design.md, "Far goals"). `passed_goal_label` says its distance label: "zero" (the temporal
+    # distance clipped at zero) or "behind" (how many categories behind it lies, so that the arg-min
+    # over map nodes on both sides of the robot is the nearest node; docs/design.md, "Nodes behind").
     passed_goal_prob: float = 0.0
     passed_goal_range: int = 10
+    passed_goal_label: str = "zero"
 
     def __post_init__(self) -> None:
         owner = "SamplingConfig"
@@ -160,6 +165,8 @@ class SamplingConfig:
         self.passed_goal_prob = validation.number(owner, "passed_goal_prob", self.passed_goal_prob, 0, 1)
         validation.integer(owner, "far_goal_behind", self.far_goal_behind, 1)
         validation.integer(owner, "passed_goal_range", self.passed_goal_range, 1)
+        if self.passed_goal_label not in PASSED_GOAL_LABELS:
+            validation.fail(owner, "passed_goal_label", self.passed_goal_label, f"one of {', '.join(PASSED_GOAL_LABELS)}")
         if self.far_goal_prob + self.passed_goal_prob > 1:
             validation.fail(owner, "passed_goal_prob", self.passed_goal_prob, f"at most 1 - far_goal_prob = {1 - self.far_goal_prob}")
         validation.optional_path(owner, "cache_dir", self.cache_dir)

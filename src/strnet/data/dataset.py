@@ -28,8 +28,9 @@ beyond the largest category ahead, labelled like a negative (largest category, a
 which the reference's labels never show the distance head (docs/design.md, "Far goals"). A sample
 whose trajectory has no frame that far keeps its normal draw.
 `passed_goal_prob` (default 0) likewise draws a goal 1 .. `passed_goal_range` categories behind the
-current frame, a goal the robot has just passed, labelled 0 (action mask 0). One uniform draw picks a
-far goal, a passed goal or the normal draw.
+current frame, a goal the robot has just passed (action mask 0), labelled 0 or, with
+`passed_goal_label: behind`, by the categories it lies behind. One uniform draw picks a far goal, a
+passed goal or the normal draw.
 
 The sample dict: `obs_image`, `goal_image` float32 images (ImageNet-normalised unless
 `normalize_images` is off); `actions` (L, 2) or (L, 4) float32; `distance` () int64; `action_mask`
@@ -181,6 +182,12 @@ class GNMDataset(Dataset):
         k = int(rng.integers(behind + ahead))
         return (k if k < behind else ahead_first + k - behind), True
 
+    def passed_goal_distance(self, t: int, goal_frame: int) -> int:
+        """The distance label of a goal behind frame t: 0, or its categories behind (`passed_goal_label`)."""
+        if self.sampling.passed_goal_label == "zero":
+            return 0
+        return (t - goal_frame) // self.dataset.waypoint_spacing
+
     def __getitem__(self, i: int) -> dict[str, Any]:
         if not 0 <= i < len(self):
             raise IndexError(f"sample {i} out of range for a dataset of {len(self)} samples")
@@ -199,8 +206,8 @@ class GNMDataset(Dataset):
             distance = distance_label(t, None, ws, self.max_dist_cat)
         else:
             goal_pos = goal_position_label(poses.position, poses.yaw, t, goal_frame, self.scale)
-            distance = 0 if goal_frame < t else distance_label(t, goal_frame, ws, self.max_dist_cat)  # < t: passed
-        mask = action_mask_label(distance, negative, sampling.min_action_distance, sampling.max_action_distance)
+            distance = self.passed_goal_distance(t, goal_frame) if goal_frame < t else distance_label(t, goal_frame, ws, self.max_dist_cat)
+        mask = goal_frame >= t and action_mask_label(distance, negative, sampling.min_action_distance, sampling.max_action_distance)
         if self.split == "train" and sampling.flip_prob > 0:
             if np.random.default_rng((sampling.seed, self.epoch, i, 1)).uniform() < sampling.flip_prob:
                 obs, goal = obs[:, :, ::-1], goal[:, :, ::-1]
