@@ -15,7 +15,7 @@ from strnet.evaluation.localisation import nearest_node
 from strnet.evaluation.policy_agent import NavigationConfig, PolicyAgent
 from strnet.evaluation.report import comparison_markdown
 from strnet.evaluation.runner import run_episode
-from strnet.evaluation.tasks import build_task, make_episode
+from strnet.evaluation.tasks import NODE_SPACING_M, build_task, make_episode
 from strnet.sim.env import NavSim, SimConfig
 from strnet.sim.expert import expert_waypoints
 from strnet.sim.routes import topomap_nodes
@@ -156,10 +156,11 @@ def test_bench_cli_passes_the_navigation_options(tmp_path):
 def test_bench_cli_node_spacing_sets_the_topological_maps(tmp_path):
     out = tmp_path / "bench"
     rc = main(["bench", "--policy", "expert", "--task", "basic", "--env", "indoor", "--episodes", "1", "--out", str(out),
-               "--image-size", "32", "32", "--plots", "0", "--node-spacing", "0.4", "--no-progress"])
+               "--image-size", "32", "32", "--plots", "0", "--node-spacing", "1", "--no-progress"])
     assert rc == 0
     record = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])
     episode = make_episode(build_task("basic", "indoor", episodes=1), 0, SimConfig(image_size=(32, 32)))
-    assert record["seed"] == episode.seed  # the same route, with nodes 0.4 m apart instead of 1 m
-    assert record["nodes"] == len(topomap_nodes(episode.route, 0.4)) > len(episode.nodes)
-    assert json.loads((out / "summary.json").read_text())["title"].endswith("nodes every 0.4 m")
+    assert len(episode.nodes) == len(topomap_nodes(episode.route, NODE_SPACING_M))  # the tasks' 0.4 m
+    assert record["seed"] == episode.seed  # the same route, with nodes 1 m apart instead of 0.4 m
+    assert record["nodes"] == len(topomap_nodes(episode.route, 1.0)) < len(episode.nodes)
+    assert json.loads((out / "summary.json").read_text())["title"].endswith("nodes every 1 m")

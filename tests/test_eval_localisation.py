@@ -35,8 +35,9 @@ def test_map_helpers():
     assert true_closest(1, np.array([0, 2, 4])).tolist() == [0, 1]  # half-way: both
     assert true_closest(4, np.array([0, 2, 4])).tolist() == [2]
     assert window(1, 10, 4) == (0, 5) and window(8, 10, 4) == (4, 9) and window(3, 10, None) == (0, 9)
-    # The benchmark's 1 m node spacing at the simulator's ~0.105 m per frame; RECON's 0.25 m.
-    assert default_every(0.1047) == 10 and default_every(0.25) == 4 and default_every(2.0) == 1
+    # The benchmark's 0.4 m node spacing at the simulator's ~0.105 m per frame; RECON's 0.25 m; 1 m maps.
+    assert default_every(0.1047) == 4 and default_every(0.25) == 2 and default_every(2.0) == 1
+    assert default_every(0.1047, node_spacing=1.0) == 10
 
 
 def test_spearman_hand_worked():

@@ -157,9 +157,10 @@ def run_quickstart(out: Path, budget: QuickstartBudget) -> Path:
         "--out", str(out / "bench" / label), "--no-progress"]) for label, spec in agents.items()], log_dir, log, lanes))
     tables = {label: json.loads((out / "bench" / label / "summary.json").read_text())["rows"] for label in agents}
     from strnet.evaluation.report import comparison_markdown
+    from strnet.evaluation.tasks import NODE_SPACING_M
 
     table = comparison_markdown(tables)
-    top1_text = "Localisation top-1 on the test split's topological maps (a node every 1 m): " + ", ".join(
+    top1_text = f"Localisation top-1 on the test split's topological maps (a node every {NODE_SPACING_M:g} m): " + ", ".join(
         f"{arch} {value:.2f}" for arch, value in top1.items()) + "."
     total = time.perf_counter() - start
     budget_text = (

@@ -48,7 +48,7 @@ def register(subparsers) -> None:
                    help="policy agents: declare arrival only when the last node is the closest and its predicted distance "
                         "is below this (default: the reference's rule, the last node being the closest)")
     p.add_argument("--node-spacing", type=float, default=None,
-                   help="metres between topological-map nodes along each route (default: the task's, 1 m)")
+                   help="metres between topological-map nodes along each route (default: the task's, 0.4 m)")
     p.add_argument("--plots", type=int, default=6, help="episodes plotted per task and environment (0: none)")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads for a policy (1 avoids contention with the software renderer's threads)")

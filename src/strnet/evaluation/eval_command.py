@@ -7,7 +7,7 @@
 
 Beside the losses it reports topological-map localisation on the same split (`loc_*` keys, defined
 in `strnet.evaluation.localisation`): maps of every --topomap-every-th frame of each trajectory (default:
-the benchmark's 1 m node spacing), searched in a window of --localisation-radius nodes (default: the
+the benchmark's 0.4 m node spacing), searched in a window of --localisation-radius nodes (default: the
 Navigator's 4) around the true closest node; --no-localisation skips it.
 
 The checkpoint may be a run folder (latest checkpoint), a checkpoint folder, a `.safetensors` file
@@ -154,7 +154,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--localisation", action=argparse.BooleanOptionalAction, default=True,
                    help="report topological-map localisation (top-1, within one node, Spearman) on the split")
     p.add_argument("--topomap-every", type=_positive_int, default=None, metavar="K",
-                   help="frames between map nodes (default: the benchmark's 1 m node spacing / the dataset's metric_waypoint_spacing)")
+                   help="frames between map nodes (default: the benchmark's 0.4 m node spacing / the dataset's metric_waypoint_spacing)")
     p.add_argument("--localisation-radius", type=_radius, default=NAVIGATOR_RADIUS, metavar="R|all",
                    help="candidate nodes: true closest -R .. +R (the Navigator's window), or 'all' for every node of the map")
     p.add_argument("--localisation-trajectories", type=_positive_int, default=None, metavar="N",

@@ -5,7 +5,7 @@ current context to each node of a window of the map and taking the arg-min as th
 these measures say whether that is why it fails.
 
 Offline (`strnet eval`): every test trajectory becomes a topological map whose nodes are its frames
-0, k, 2k, ... (k = `every`; by default the benchmark's 1 m node spacing divided by the dataset's
+0, k, 2k, ... (k = `every`; by default the benchmark's 0.4 m node spacing divided by the dataset's
 `metric_waypoint_spacing`, `default_every`). Every frame t with a full context (t >= c * ws, as the
 training samples) is localised against the nodes `closest - radius .. closest + radius` around its
 true closest node (the window the Navigator searches when its previous estimate was right; radius
@@ -39,14 +39,14 @@ from typing import Any, Sequence
 
 import numpy as np
 
-# The benchmark's topological maps place a node every metre (`strnet.evaluation.tasks.TaskSpec`).
-BENCH_NODE_SPACING_M = 1.0
+from strnet.evaluation.tasks import NODE_SPACING_M
+
 # The Navigator's default search radius (`strnet.deploy.navigator.NavigatorConfig`).
 NAVIGATOR_RADIUS = 4
 METRICS = ("loc_top1", "loc_within1", "loc_top1_chance", "loc_spearman", "loc_distance_spread", "loc_frames", "loc_pairs")
 
 
-def default_every(metric_waypoint_spacing: float, node_spacing: float = BENCH_NODE_SPACING_M) -> int:
+def default_every(metric_waypoint_spacing: float, node_spacing: float = NODE_SPACING_M) -> int:
     """Frames between map nodes that give the benchmark's node spacing (metres), at least 1."""
     if not metric_waypoint_spacing > 0 or not node_spacing > 0:
         raise ValueError(f"node spacing {node_spacing} m and frame spacing {metric_waypoint_spacing} m must be positive")

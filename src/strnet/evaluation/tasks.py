@@ -8,6 +8,11 @@ and outdoor, and the seeded episodes they expand to.
 - ``noisy_subgoal``: the long-range routes with the selected subgoal index perturbed: at each step,
   with probability 0.2, by a non-zero offset drawn uniformly from [-2, 2] (clamped to the map).
 Evaluation scene seeds come from `strnet.sim.seeds.eval_scene_seed` (disjoint from data generation).
+
+Every task's topological map has a node every `NODE_SPACING_M` (0.4 m) of its route: the reference
+records its maps with an image every second of a drive (`create_topomap.py`, dt = 1 s), which at the
+expert's mean 0.41 m/s (4 frames of the simulator's 0.104 m at 4 Hz) is 0.4 m, the density its
+navigation constants fit (docs/design.md, "Map density").
 """
 
 from __future__ import annotations
@@ -19,6 +24,9 @@ import numpy as np
 
 from strnet.registry import Registry
 from strnet.sim.seeds import ENV_SLOTS, MAX_ATTEMPTS, eval_scene_seed
+
+# Metres between the nodes of every task's topological map (a node per second of the expert's drive).
+NODE_SPACING_M = 0.4
 
 TASKS: Registry = Registry("task")
 ENVIRONMENTS = tuple(ENV_SLOTS)
@@ -38,7 +46,7 @@ class TaskSpec:
     success_radius: float = 0.5
     time_factor: float = 3.0
     min_time_s: float = 30.0
-    node_spacing: float = 1.0
+    node_spacing: float = NODE_SPACING_M
     subgoal_noise_prob: float = 0.0
     subgoal_noise_max: int = 0
 
