@@ -201,13 +201,14 @@ class GNMDataset(Dataset):
         actions = action_labels(
             poses.position, poses.yaw, t, ws, sampling.len_traj_pred, self.scale, sampling.learn_angle
         )
+        passed = not negative and goal_frame < t  # a goal behind the current frame (passed_goal_prob)
         if negative:
             goal_pos = np.zeros(2)
             distance = distance_label(t, None, ws, self.max_dist_cat)
         else:
             goal_pos = goal_position_label(poses.position, poses.yaw, t, goal_frame, self.scale)
-            distance = self.passed_goal_distance(t, goal_frame) if goal_frame < t else distance_label(t, goal_frame, ws, self.max_dist_cat)
-        mask = goal_frame >= t and action_mask_label(distance, negative, sampling.min_action_distance, sampling.max_action_distance)
+            distance = self.passed_goal_distance(t, goal_frame) if passed else distance_label(t, goal_frame, ws, self.max_dist_cat)
+        mask = not passed and action_mask_label(distance, negative, sampling.min_action_distance, sampling.max_action_distance)
         if self.split == "train" and sampling.flip_prob > 0:
             if np.random.default_rng((sampling.seed, self.epoch, i, 1)).uniform() < sampling.flip_prob:
                 obs, goal = obs[:, :, ::-1], goal[:, :, ::-1]
