@@ -19,6 +19,7 @@ from strnet.evaluation.policy_agent import (
     agent_label,
     refuse_policy_options,
 )
+from strnet.evaluation.tasks import NODE_SPACING_M
 
 
 def register(subparsers) -> None:
@@ -48,7 +49,7 @@ def register(subparsers) -> None:
                    help="policy agents: declare arrival only when the last node is the closest and its predicted distance "
                         "is below this (default: the reference's rule, the last node being the closest)")
     p.add_argument("--node-spacing", type=float, default=None,
-                   help="metres between topological-map nodes along each route (default: the task's, 0.4 m)")
+                   help=f"metres between topological-map nodes along each route (default: the tasks', {NODE_SPACING_M:g} m)")
     p.add_argument("--plots", type=int, default=6, help="episodes plotted per task and environment (0: none)")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads for a policy (1 avoids contention with the software renderer's threads)")

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from strnet.evaluation.localisation import NAVIGATOR_RADIUS
+from strnet.evaluation.tasks import NODE_SPACING_M
 
 
 def _load_policy(args: argparse.Namespace):
@@ -154,7 +155,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--localisation", action=argparse.BooleanOptionalAction, default=True,
                    help="report topological-map localisation (top-1, within one node, Spearman) on the split")
     p.add_argument("--topomap-every", type=_positive_int, default=None, metavar="K",
-                   help="frames between map nodes (default: the benchmark's 0.4 m node spacing / the dataset's metric_waypoint_spacing)")
+                   help=f"frames between map nodes (default: the benchmark's {NODE_SPACING_M:g} m node spacing / the dataset's "
+                        "metric_waypoint_spacing)")
     p.add_argument("--localisation-radius", type=_radius, default=NAVIGATOR_RADIUS, metavar="R|all",
                    help="candidate nodes: true closest -R .. +R (the Navigator's window), or 'all' for every node of the map")
     p.add_argument("--localisation-trajectories", type=_positive_int, default=None, metavar="N",
