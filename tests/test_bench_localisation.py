@@ -17,8 +17,8 @@ from strnet.evaluation.report import comparison_markdown
 from strnet.evaluation.runner import run_episode
 from strnet.evaluation.tasks import NODE_SPACING_M, build_task, make_episode
 from strnet.sim.env import NavSim, SimConfig
-from strnet.sim.expert import expert_waypoints
-from strnet.sim.routes import topomap_nodes
+from strnet.sim.expert import expert_drive, expert_waypoints
+from strnet.sim.routes import drive_nodes, topomap_nodes
 
 
 @pytest.fixture(scope="module")
@@ -164,3 +164,21 @@ def test_bench_cli_node_spacing_sets_the_topological_maps(tmp_path):
     assert record["seed"] == episode.seed  # the same route, with nodes 1 m apart instead of 0.4 m
     assert record["nodes"] == len(topomap_nodes(episode.route, 1.0)) < len(episode.nodes)
     assert json.loads((out / "summary.json").read_text())["title"].endswith("nodes every 1 m")
+
+
+@pytest.mark.slow
+def test_bench_cli_map_source_drive_records_the_maps_on_the_experts_drive(tmp_path):
+    out = tmp_path / "bench"
+    rc = main(["bench", "--policy", "expert", "--task", "basic", "--env", "indoor", "--episodes", "1", "--out", str(out),
+               "--image-size", "32", "32", "--plots", "0", "--map-source", "drive", "--no-progress"])
+    assert rc == 0
+    record = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])
+    config = SimConfig(image_size=(32, 32))
+    episode = make_episode(build_task("basic", "indoor", episodes=1, map_source="drive"), 0, config)
+    drive = expert_drive(episode.field, config.robot, episode.start, episode.goal, episode.max_steps)
+    np.testing.assert_allclose(episode.nodes, drive_nodes(drive, NODE_SPACING_M, episode.goal))
+    assert record["seed"] == episode.seed and record["nodes"] == len(episode.nodes)
+    assert record["nodes"] != len(topomap_nodes(episode.route, NODE_SPACING_M))  # the drive cuts the path's corners
+    assert json.loads((out / "summary.json").read_text())["title"].endswith("map nodes from the drive")
+    with pytest.raises(ValueError, match="map_source 'teleop' is not one of"):
+        build_task("basic", "indoor", map_source="teleop")

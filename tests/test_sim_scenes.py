@@ -9,7 +9,9 @@ import pytest
 from strnet.sim.collision import CollisionWorld
 from strnet.sim.layout import MESH_FOOTPRINTS
 from strnet.sim.planner import OccupancyGrid
-from strnet.sim.routes import sample_route, topomap_nodes
+from strnet.sim.expert import expert_drive
+from strnet.sim.robot import SIMULATED_ROBOT
+from strnet.sim.routes import drive_nodes, sample_route, topomap_nodes
 from strnet.sim.scenes import INDOOR_ADAPT_STYLE, INDOOR_STYLE, OUTDOOR_ADAPT_STYLE, OUTDOOR_STYLE, SCENE_FAMILIES, build_scene
 from strnet.sim.seeds import DATA_SEEDS, EVAL_SEEDS, check_data_seed, eval_scene_seed
 
@@ -75,6 +77,30 @@ def test_routes_keep_clear_of_obstacles(family, lengths):
     nodes = topomap_nodes(route.path, 1.0, goal_yaw=float(route.goal[2]))
     np.testing.assert_allclose(nodes[-1], route.goal)
     assert len(nodes) >= int(route.length)
+
+
+def test_drive_nodes_are_poses_of_the_experts_drive():
+    layout = build_scene("indoor", 21)
+    grid = OccupancyGrid(layout, CollisionWorld.from_layout(layout), robot_radius=0.2)
+    route = sample_route(grid, np.random.default_rng(0), 3.0, 10.0)
+    robot = SIMULATED_ROBOT
+    poses = expert_drive(route.field, robot, route.start, route.goal, max_steps=400)
+    np.testing.assert_allclose(poses[0], route.start)
+    assert np.linalg.norm(poses[-1, :2] - route.goal[:2]) < 0.3  # the drive reaches the goal
+    steps = np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1)
+    assert steps.max() <= robot.max_v / robot.frame_rate + 1e-9
+    nodes = drive_nodes(poses, 0.4, route.goal)
+    np.testing.assert_allclose(nodes[-1], route.goal)
+    inner = nodes[:-1]
+    assert all(np.any(np.all(np.isclose(poses, node), axis=1)) for node in inner)  # each one a pose of the drive
+    driven = np.concatenate([[0.0], np.cumsum(steps)])
+    at = [int(np.flatnonzero(np.all(np.isclose(poses, node), axis=1))[0]) for node in inner]
+    gaps = np.diff(driven[at])
+    assert gaps.min() >= 0.4 - robot.max_v / robot.frame_rate and gaps.max() < 0.4 + robot.max_v / robot.frame_rate
+    assert np.linalg.norm(inner[-1, :2] - route.goal[:2]) >= 0.2  # none within half a spacing of the goal
+    assert abs(len(nodes) - driven[-1] / 0.4) <= 2
+    with pytest.raises(ValueError, match="node spacing must be positive"):
+        drive_nodes(poses, 0.0, route.goal)
 
 
 def test_seed_ranges_disjoint():

@@ -19,7 +19,7 @@ from strnet.evaluation.policy_agent import (
     agent_label,
     refuse_policy_options,
 )
-from strnet.evaluation.tasks import NODE_SPACING_M
+from strnet.evaluation.tasks import MAP_SOURCES, NODE_SPACING_M
 
 
 def register(subparsers) -> None:
@@ -50,6 +50,9 @@ def register(subparsers) -> None:
                         "is below this (default: the reference's rule, the last node being the closest)")
     p.add_argument("--node-spacing", type=float, default=None,
                    help=f"metres between topological-map nodes along each route (default: the tasks', {NODE_SPACING_M:g} m)")
+    p.add_argument("--map-source", choices=MAP_SOURCES, default=None,
+                   help="where the map nodes' poses come from: the route's path, facing along it (the tasks' default), "
+                        "or the noise-free expert's drive along the route, as a robot records its map")
     p.add_argument("--plots", type=int, default=6, help="episodes plotted per task and environment (0: none)")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads for a policy (1 avoids contention with the software renderer's threads)")
@@ -108,8 +111,10 @@ def run(args) -> int:
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
     names = TASKS.names() if args.task == ["all"] else args.task
-    spacing = {} if args.node_spacing is None else {"node_spacing": args.node_spacing}
-    tasks = [build_task(name, env, episodes=args.episodes, **spacing) for name in names for env in args.env]
+    maps = {} if args.node_spacing is None else {"node_spacing": args.node_spacing}
+    if args.map_source is not None:
+        maps["map_source"] = args.map_source
+    tasks = [build_task(name, env, episodes=args.episodes, **maps) for name in names for env in args.env]
     if args.threads < 1:
         raise ValueError(f"--threads must be >= 1, got {args.threads}")
     import torch
@@ -143,6 +148,8 @@ def run(args) -> int:
                                 progress=not args.no_progress)
     if args.node_spacing is not None:
         label += f", nodes every {args.node_spacing:g} m"
+    if args.map_source is not None:
+        label += f", map nodes from the {args.map_source}"
     rows = write_summary(out, records, title=f"strnet bench: {label}", localisation=agent.localisation)
     if args.plots > 0:
         for task in tasks:

@@ -12,7 +12,10 @@ Evaluation scene seeds come from `strnet.sim.seeds.eval_scene_seed` (disjoint fr
 Every task's topological map has a node every `NODE_SPACING_M` (0.4 m) of its route: the reference
 records its maps with an image every second of a drive (`create_topomap.py`, dt = 1 s), which at the
 expert's mean 0.41 m/s (4 frames of the simulator's 0.104 m at 4 Hz) is 0.4 m, the density its
-navigation constants fit (docs/design.md, "Map density").
+navigation constants fit (docs/design.md, "Map density"). The nodes are poses on the route's path,
+facing along it (`map_source` "route", the default), or poses of the noise-free expert's drive along
+the route ("drive": where a robot driving the route records its images, as the reference's maps are
+made; measured against "route" in docs/design.md, "Maps recorded on a drive").
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ from strnet.sim.seeds import ENV_SLOTS, MAX_ATTEMPTS, eval_scene_seed
 
 # Metres between the nodes of every task's topological map (a node per second of the expert's drive).
 NODE_SPACING_M = 0.4
+# Where the maps' node poses come from: the route's path, or the expert's drive along it.
+MAP_SOURCES = ("route", "drive")
 
 TASKS: Registry = Registry("task")
 ENVIRONMENTS = tuple(ENV_SLOTS)
@@ -47,6 +52,7 @@ class TaskSpec:
     time_factor: float = 3.0
     min_time_s: float = 30.0
     node_spacing: float = NODE_SPACING_M
+    map_source: str = "route"
     subgoal_noise_prob: float = 0.0
     subgoal_noise_max: int = 0
 
@@ -59,6 +65,8 @@ class TaskSpec:
             raise ValueError(f"task {self.name}: episodes must be >= 1, got {self.episodes}")
         if self.success_radius <= 0 or self.time_factor <= 1 or self.node_spacing <= 0:
             raise ValueError(f"task {self.name}: success_radius, node_spacing must be > 0 and time_factor > 1")
+        if self.map_source not in MAP_SOURCES:
+            raise ValueError(f"task {self.name}: map_source {self.map_source!r} is not one of {MAP_SOURCES}")
         if not 0 <= self.subgoal_noise_prob <= 1 or self.subgoal_noise_max < 0:
             raise ValueError(f"task {self.name}: subgoal noise needs prob in [0, 1] and max >= 0")
         if self.subgoal_noise_prob > 0 and self.subgoal_noise_max == 0:
@@ -129,7 +137,8 @@ def episode_in_scene(task: TaskSpec, index: int, seed: int, sim_config) -> Episo
     the task's length. `make_episode` calls it with evaluation seeds; `strnet sim dagger` with data seeds."""
     from strnet.sim.collision import CollisionWorld
     from strnet.sim.planner import OccupancyGrid
-    from strnet.sim.routes import sample_route, topomap_nodes
+    from strnet.sim.expert import expert_drive
+    from strnet.sim.routes import drive_nodes, sample_route, topomap_nodes
     from strnet.sim.scenes import build_scene
 
     layout = build_scene(task.family, seed)
@@ -139,9 +148,12 @@ def episode_in_scene(task: TaskSpec, index: int, seed: int, sim_config) -> Episo
         return None
     robot = sim_config.robot
     seconds = max(task.min_time_s, task.time_factor * route.length / robot.max_v)
+    max_steps = int(math.ceil(seconds * robot.frame_rate))
+    if task.map_source == "drive":
+        nodes = drive_nodes(expert_drive(route.field, robot, route.start, route.goal, max_steps), task.node_spacing, route.goal)
+    else:
+        nodes = topomap_nodes(route.path, task.node_spacing, goal_yaw=float(route.goal[2]))
     return Episode(
         task=task, index=index, seed=seed, layout=layout, start=route.start, goal=route.goal,
-        route=route.path, shortest_path=route.length,
-        nodes=topomap_nodes(route.path, task.node_spacing, goal_yaw=float(route.goal[2])),
-        max_steps=int(math.ceil(seconds * robot.frame_rate)), grid=grid, field=route.field,
+        route=route.path, shortest_path=route.length, nodes=nodes, max_steps=max_steps, grid=grid, field=route.field,
     )

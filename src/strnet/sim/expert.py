@@ -171,6 +171,24 @@ def path_heading(path: np.ndarray, at_end: bool) -> float:
     return float(wrap_angle(np.arctan2(d[1], d[0])))
 
 
+def expert_drive(field: CostToGo, robot: RobotConfig, start: np.ndarray, goal_xy: np.ndarray, max_steps: int,
+                 reach: float = 0.3) -> np.ndarray:
+    """(N, 3) poses of the noise-free expert driving from `start` until it is within `reach` metres of
+    `goal_xy` or `max_steps` commands have run (kinematics only, collisions ignored, as the planner's
+    inflated grid keeps this drive clear). The drive a topological map is recorded on."""
+    pose = np.asarray(start, dtype=float).copy()
+    driver = ExpertDriver(field, robot)
+    poses = [pose]
+    goal_xy = np.asarray(goal_xy, dtype=float)[:2]
+    for _ in range(max_steps):
+        if np.linalg.norm(pose[:2] - goal_xy) < reach:
+            break
+        v, w = driver.command(pose)
+        pose = integrate_unicycle(pose, v, w, robot.dt)
+        poses.append(pose)
+    return np.stack(poses)
+
+
 def expert_waypoints(field: CostToGo, robot: RobotConfig, pose: np.ndarray, count: int) -> np.ndarray:
     """(count, 2) metres in the robot frame: where the noise-free expert, planning afresh from `pose`,
     would be after 1 .. count control steps (collisions ignored). This is the action label a

@@ -3,7 +3,9 @@
 A route is drawn from a scene's free space: a goal cell with some extra clearance, a start among the
 cells whose cost-to-go lies in range, and the smoothed expert path between them, accepted when its
 length falls in [min_length, max_length]. Topological-map nodes are poses every `node_spacing` metres
-along the path, facing along it (the chain of images a robot would record driving the route).
+along the path, facing along it (`topomap_nodes`), or poses of a drive along the route every
+`node_spacing` metres driven (`drive_nodes`: the images a robot records driving it, as the reference's
+maps are made).
 `sample_route_from` draws another goal for a given start: routes that share a start (branches) differ
 only in where they go, so the goal is what tells their first frames' actions apart.
 """
@@ -88,3 +90,21 @@ def topomap_nodes(path: np.ndarray, spacing: float, goal_yaw: float | None = Non
     if goal_yaw is not None:
         yaws[-1] = goal_yaw
     return np.concatenate([points, yaws[:, None]], axis=1)
+
+
+def drive_nodes(poses: np.ndarray, spacing: float, goal: np.ndarray) -> np.ndarray:
+    """Node poses (K, 3) of a drive's poses (N, 3): its first pose, then the first pose at or past every
+    further `spacing` metres driven, then the goal pose (3,) as the last node; a drive pose nearer than
+    half a spacing to the goal gives way to it."""
+    if spacing <= 0:
+        raise ValueError(f"node spacing must be positive, got {spacing}")
+    poses = np.asarray(poses, dtype=float).reshape(-1, 3)
+    goal = np.asarray(goal, dtype=float).reshape(3)
+    driven = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1))])
+    chosen, station = [], 0
+    for pose, distance in zip(poses, driven):
+        if distance >= station * spacing:
+            chosen.append(pose)
+            station = int(np.floor(distance / spacing)) + 1
+    nodes = [pose for pose in chosen if np.linalg.norm(pose[:2] - goal[:2]) >= 0.5 * spacing]
+    return np.stack([*nodes, goal])
