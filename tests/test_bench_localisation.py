@@ -11,9 +11,9 @@ import pytest
 from helpers.deploy import save_checkpoint, tiny_policy
 
 from strnet.cli import main
-from strnet.evaluation.localisation import nearest_node
+from strnet.evaluation.localisation import closed_loop_trace, nearest_node
 from strnet.evaluation.policy_agent import NavigationConfig, PolicyAgent
-from strnet.evaluation.report import comparison_markdown
+from strnet.evaluation.report import comparison_markdown, summary_markdown, summary_table
 from strnet.evaluation.runner import run_episode
 from strnet.evaluation.tasks import NODE_SPACING_M, build_task, make_episode
 from strnet.sim.env import NavSim, SimConfig
@@ -73,12 +73,48 @@ def test_oracle_agent_follows_the_true_closest_node(sim):
     assert record["label_bearing_deg"] == pytest.approx(np.degrees(np.abs(wanted)).mean(), abs=1e-9)
 
 
-def test_learned_agent_records_its_mode(sim):
+def test_learned_agent_records_its_mode_and_its_closest_nodes_against_the_true_ones(sim):
     agent = PolicyAgent(tiny_policy("nomad"), NavigationConfig(num_samples=2))
     assert not agent.privileged and agent.localisation == "learned"
-    episode = dataclasses.replace(make_episode(build_task("basic", "outdoor"), 0, sim.config), max_steps=5)
+    episode = dataclasses.replace(make_episode(build_task("basic", "outdoor"), 0, sim.config), max_steps=12)
+    decided = []  # the Navigator's closest node of each decision
+    original_reset = agent.reset
+
+    def reset(info):
+        original_reset(info)
+        step = agent.navigator.step
+
+        def spy(frame, closest_node=None):
+            assert closest_node is None  # learned localisation: the agent never gets the true node
+            decision = step(frame)
+            decided.append(decision.closest_node)
+            return decision
+
+        agent.navigator.step = spy
+
+    agent.reset = reset
     record = run_episode(sim, agent, episode)
     assert record["localisation"] == "learned" and "learned_top1" not in record
+    assert record["closest_nodes"] == decided and len(decided) == record["steps"]
+    node, expected = 0, []  # the true node of each decision's pose, as the oracle finds it
+    for pose in record["trajectory"][: len(decided)]:
+        node = nearest_node(np.array(pose), episode.nodes, node, agent.navigation.radius)
+        expected.append(node)
+    assert record["true_nodes"] == expected
+    assert record["closest_at_true"] == pytest.approx(np.mean(np.array(decided) == np.array(expected)))
+    assert record["closest_ahead"] == pytest.approx(np.mean(np.array(decided) > np.array(expected)))
+    assert "localisation_radius" not in record
+    rows = summary_table([record, {**record, "episode": 1}])
+    assert rows[0]["closest_at_true"] == pytest.approx(record["closest_at_true"])
+    assert "Closest node at true / ahead (%)" in summary_markdown(rows)
+
+
+def test_closed_loop_trace_counts_the_steps_ahead_and_skips_the_unready_ones():
+    nodes = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0]])
+    poses = np.array([[0.1, 0.0, 0.0], [0.9, 0.0, 0.0], [1.2, 0.0, 0.0], [2.1, 0.0, 0.0], [2.9, 0.0, 0.0]])
+    trace = closed_loop_trace(poses, nodes, [-1, 1, 3, 1], radius=4)  # decisions at the first four poses
+    assert trace["true_nodes"] == [0, 1, 1, 2]
+    assert trace["closest_at_true"] == pytest.approx(1 / 3) and trace["closest_ahead"] == pytest.approx(1 / 3)
 
 
 def test_navigation_config_rejects_an_unknown_mode():

@@ -249,3 +249,25 @@ def nearest_node(position: np.ndarray, node_positions: np.ndarray, previous: int
     start, end = window(int(previous), len(node_positions), radius)
     gaps = np.linalg.norm(node_positions[start : end + 1] - np.asarray(position, dtype=np.float64)[:2], axis=1)
     return start + int(np.argmin(gaps))
+
+
+def closed_loop_trace(poses: np.ndarray, node_positions: np.ndarray, closest_nodes: list[int], radius: int) -> dict:
+    """Where a learned closest node stood against the true one during a closed-loop episode.
+
+    `closest_nodes[i]` is the Navigator's closest node at decision i, taken at `poses[i]` (the episode's
+    driven poses, one per decision and then the final one; -1 where the Navigator was not ready yet).
+    The true node follows the robot's pose as the oracle's does (`nearest_node`, from node 0, in the
+    same window). -> the per-step true nodes, `closest_at_true` (fraction of the localised decisions
+    whose closest node is the true one) and `closest_ahead` (fraction whose closest node lies ahead of
+    it along the map)."""
+    true, previous = [], 0
+    for pose in np.asarray(poses, dtype=np.float64)[: len(closest_nodes)]:
+        previous = nearest_node(pose, node_positions, previous, radius)
+        true.append(previous)
+    learned = np.asarray(closest_nodes, dtype=np.int64)
+    localised = learned >= 0
+    learned, truth = learned[localised], np.asarray(true, dtype=np.int64)[localised]
+    steps = len(truth)
+    return {"true_nodes": true,
+            "closest_at_true": float(np.mean(learned == truth)) if steps else float("nan"),
+            "closest_ahead": float(np.mean(learned > truth)) if steps else float("nan")}

@@ -20,6 +20,11 @@ Localisation (`NavigationConfig.localisation`, `strnet bench --localisation`):
   `labels` agent follows them): `label_bearing_error_deg`, the mean absolute difference between the
   bearings of the followed waypoint and of the label's, and `label_bearing_deg`, the label's mean
   absolute bearing, which is the error of a policy that always drives straight ahead.
+
+With learned localisation each record gets the closest node of every decision (`closest_nodes`); the
+episode loop sets beside it the true node of each driven pose (`true_nodes`, found as the oracle finds
+it, after the episode, so the agent never sees a pose) and the fractions of decisions at the true node
+and ahead of it (`closest_at_true`, `closest_ahead`; `strnet.evaluation.localisation.closed_loop_trace`).
 """
 
 from __future__ import annotations
@@ -115,6 +120,7 @@ class PolicyAgent(Agent):
         self.learned_hits = self.localised_steps = 0
         self.field = info.episode.field if self.privileged else None
         self.bearing_error = self.label_bearing = 0.0
+        self.closest_nodes: list[int] = []
 
     def act(self, observation: dict[str, Any]) -> tuple[float, float]:
         from strnet.deploy.pd_controller import pd_command
@@ -128,8 +134,9 @@ class PolicyAgent(Agent):
             self.localised_steps += 1
             self.learned_hits += int(decision.window[0] + int(np.argmin(decision.distances)) == self.true_node)
             self._compare_with_label(observation["pose"], decision.waypoint)
-        elif decision.reached:
-            self.done = True
+        else:
+            self.closest_nodes.append(-1 if decision.closest_node is None else int(decision.closest_node))  # -1: not ready
+            self.done = decision.reached
         robot = self.robot_config
         return pd_command(decision.waypoint, robot.max_v, robot.max_w, robot.dt)
 
@@ -143,7 +150,7 @@ class PolicyAgent(Agent):
 
     def episode_extras(self) -> dict[str, Any]:
         if not self.privileged:
-            return {}
+            return {"closest_nodes": list(self.closest_nodes), "localisation_radius": self.navigation.radius}
         steps = self.localised_steps
         nan = float("nan")
         return {"learned_top1": self.learned_hits / steps if steps else nan,

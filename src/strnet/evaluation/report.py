@@ -6,7 +6,8 @@ length (m, mean +- std over successful episodes) and SPL, as the paper's closed-
 localisation mode ("learned", "oracle", or None for agents that do not localise on the map) and, in
 oracle mode, `learned_top1` (how often the distance head would have picked the true node) and the
 followed waypoints' bearing error against their labels beside the labels' own bearing (what driving
-straight ahead would miss by; `strnet.evaluation.policy_agent`).
+straight ahead would miss by; `strnet.evaluation.policy_agent`), and in learned mode how often the
+closest node was the true one and how often it ran ahead of it.
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ from strnet.evaluation.metrics import summarize
 
 # Per-step figures of oracle-localisation episodes, averaged over every step of a task/environment.
 ORACLE_FIGURES = ("learned_top1", "label_bearing_error_deg", "label_bearing_deg")
+# The same for learned-localisation episodes: the closest node against the true one.
+LEARNED_FIGURES = ("closest_at_true", "closest_ahead")
 
 
 def summary_table(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -31,7 +34,7 @@ def summary_table(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     for (task, env), group in groups.items():
         row = {"task": task, "env": env, **summarize(group), "localisation": group[0].get("localisation")}
         steps = sum(r["steps"] for r in group)
-        for key in ORACLE_FIGURES:
+        for key in ORACLE_FIGURES + LEARNED_FIGURES:
             if any(key in r for r in group):
                 row[key] = float(sum(r[key] * r["steps"] for r in group if key in r) / max(steps, 1))  # over all steps
         agent_s = sum(r["agent_time_s"] for r in group)
@@ -47,16 +50,24 @@ def _fmt(value: float, spec: str) -> str:
     return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else format(value, spec)
 
 
+def _pct(fraction: float | None) -> str:
+    return _fmt(None if fraction is None else 100 * fraction, ".0f")
+
+
 def summary_markdown(rows: Sequence[dict[str, Any]], title: str = "") -> str:
     """The table; with oracle localisation the last columns give the distance head's top-1 over the steps
-    and the followed waypoints' bearing error against their labels, beside the labels' mean bearing."""
+    and the followed waypoints' bearing error against their labels, beside the labels' mean bearing; with
+    learned localisation, the steps whose closest node was the true node and those whose was ahead of it."""
     lines = [f"### {title}", ""] if title else []
     top1 = any("learned_top1" in r for r in rows)
     bearing = any("label_bearing_error_deg" in r for r in rows)
+    trace = any("closest_at_true" in r for r in rows)
     lines += [
         "| Task | Env | Episodes | SR (%) | Collisions | Path length (m) | SPL | Control steps/s |"
-        + (" Learned top-1 (%) |" if top1 else "") + (" Bearing error / label bearing (deg) |" if bearing else ""),
-        "|---|---|---:|---:|---:|---:|---:|---:|" + ("---:|" if top1 else "") + ("---:|" if bearing else ""),
+        + (" Learned top-1 (%) |" if top1 else "") + (" Bearing error / label bearing (deg) |" if bearing else "")
+        + (" Closest node at true / ahead (%) |" if trace else ""),
+        "|---|---|---:|---:|---:|---:|---:|---:|" + ("---:|" if top1 else "") + ("---:|" if bearing else "")
+        + ("---:|" if trace else ""),
     ]
     for r in rows:
         pl = "-" if math.isnan(r["path_length_mean"]) else f"{r['path_length_mean']:.2f} ± {r['path_length_std']:.2f}"
@@ -65,6 +76,7 @@ def summary_markdown(rows: Sequence[dict[str, Any]], title: str = "") -> str:
             f"{pl} | {_fmt(r['spl'], '.2f')} | {_fmt(r['control_steps_per_s'], '.0f')} |"
             + (f" {_fmt(100 * r['learned_top1'] if 'learned_top1' in r else None, '.0f')} |" if top1 else "")
             + (f" {_fmt(r.get('label_bearing_error_deg'), '.1f')} / {_fmt(r.get('label_bearing_deg'), '.1f')} |" if bearing else "")
+            + (f" {_pct(r.get('closest_at_true'))} / {_pct(r.get('closest_ahead'))} |" if trace else "")
         )
     return "\n".join(lines) + "\n"
 

@@ -89,6 +89,12 @@ class EpisodeLoop:
     def record(self, agent_time: float = 0.0, localisation: str | None = None, extras: dict | None = None) -> dict[str, Any]:
         """The episode's record (metrics, outcome, timing and the trajectory); agent figures given."""
         episode, measures = self.episode, self.measures
+        extras = dict(extras or {})
+        if "closest_nodes" in extras:  # a learned localisation's trace against the true node of each pose
+            from strnet.evaluation.localisation import closed_loop_trace
+
+            radius = extras.pop("localisation_radius")
+            extras.update(closed_loop_trace(np.stack(self.trajectory), episode.nodes, extras["closest_nodes"], radius))
         distance = measures["distance_to_goal"].value()
         success, failure = episode_outcome(distance, episode.success_radius, self.steps, episode.max_steps, self.stuck,
                                            self.agent_done and not self.success)
@@ -115,7 +121,7 @@ class EpisodeLoop:
             "route": np.round(episode.route, 3).tolist(),
             "trajectory": np.round(np.stack(self.trajectory), 3).tolist(),
             "localisation": localisation,
-            **(extras or {}),
+            **extras,
         }
 
 
