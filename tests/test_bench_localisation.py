@@ -188,33 +188,35 @@ def test_bench_cli_passes_the_navigation_options(tmp_path):
     assert len((out / "episodes.jsonl").read_text().splitlines()) == 1
 
 
-@pytest.mark.slow
-def test_bench_cli_node_spacing_sets_the_topological_maps(tmp_path):
+def _bench_expert_indoor(tmp_path, *flags: str) -> tuple[dict, str]:
+    """One basic indoor episode of the expert with `flags`: (its record, the summary's title)."""
     out = tmp_path / "bench"
     rc = main(["bench", "--policy", "expert", "--task", "basic", "--env", "indoor", "--episodes", "1", "--out", str(out),
-               "--image-size", "32", "32", "--plots", "0", "--node-spacing", "1", "--no-progress"])
+               "--image-size", "32", "32", "--plots", "0", *flags, "--no-progress"])
     assert rc == 0
     record = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])
+    return record, json.loads((out / "summary.json").read_text())["title"]
+
+
+@pytest.mark.slow
+def test_bench_cli_node_spacing_sets_the_topological_maps(tmp_path):
+    record, title = _bench_expert_indoor(tmp_path, "--node-spacing", "1")
     episode = make_episode(build_task("basic", "indoor", episodes=1), 0, SimConfig(image_size=(32, 32)))
     assert len(episode.nodes) == len(topomap_nodes(episode.route, NODE_SPACING_M))  # the tasks' 0.4 m
     assert record["seed"] == episode.seed  # the same route, with nodes 1 m apart instead of 0.4 m
     assert record["nodes"] == len(topomap_nodes(episode.route, 1.0)) < len(episode.nodes)
-    assert json.loads((out / "summary.json").read_text())["title"].endswith("nodes every 1 m")
+    assert title.endswith("nodes every 1 m")
 
 
 @pytest.mark.slow
 def test_bench_cli_map_source_drive_records_the_maps_on_the_experts_drive(tmp_path):
-    out = tmp_path / "bench"
-    rc = main(["bench", "--policy", "expert", "--task", "basic", "--env", "indoor", "--episodes", "1", "--out", str(out),
-               "--image-size", "32", "32", "--plots", "0", "--map-source", "drive", "--no-progress"])
-    assert rc == 0
-    record = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])
+    record, title = _bench_expert_indoor(tmp_path, "--map-source", "drive")
     config = SimConfig(image_size=(32, 32))
     episode = make_episode(build_task("basic", "indoor", episodes=1, map_source="drive"), 0, config)
     drive = expert_drive(episode.field, config.robot, episode.start, episode.goal, episode.max_steps)
     np.testing.assert_allclose(episode.nodes, drive_nodes(drive, NODE_SPACING_M, episode.goal))
     assert record["seed"] == episode.seed and record["nodes"] == len(episode.nodes)
     assert record["nodes"] != len(topomap_nodes(episode.route, NODE_SPACING_M))  # the drive cuts the path's corners
-    assert json.loads((out / "summary.json").read_text())["title"].endswith("map nodes from the drive")
+    assert title.endswith("map nodes from the drive")
     with pytest.raises(ValueError, match="map_source 'teleop' is not one of"):
         build_task("basic", "indoor", map_source="teleop")
