@@ -103,7 +103,7 @@ def test_learned_agent_records_its_mode_and_its_closest_nodes_against_the_true_o
     assert record["true_nodes"] == expected
     assert record["closest_at_true"] == pytest.approx(np.mean(np.array(decided) == np.array(expected)))
     assert record["closest_ahead"] == pytest.approx(np.mean(np.array(decided) > np.array(expected)))
-    assert "localisation_radius" not in record
+    assert record["localisation_radius"] == agent.navigation.radius  # the window the true node was tracked in
     rows = summary_table([record, {**record, "episode": 1}])
     assert rows[0]["closest_at_true"] == pytest.approx(record["closest_at_true"])
     assert "Closest node at true / ahead (%)" in summary_markdown(rows)

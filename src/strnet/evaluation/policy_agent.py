@@ -21,9 +21,9 @@ Localisation (`NavigationConfig.localisation`, `strnet bench --localisation`):
   bearings of the followed waypoint and of the label's, and `label_bearing_deg`, the label's mean
   absolute bearing, which is the error of a policy that always drives straight ahead.
 
-With learned localisation each record gets the closest node of every decision (`closest_nodes`); the
-episode loop sets beside it the true node of each driven pose (`true_nodes`, found as the oracle finds
-it, after the episode, so the agent never sees a pose) and the fractions of decisions at the true node
+With learned localisation each record gets the closest node of every decision (`closest_nodes`) and
+the Navigator's search radius (`localisation_radius`); the episode loop sets beside it the true node of each driven pose (`true_nodes`, found as the oracle finds
+it, after the episode and in the same radius, so the agent never sees a pose) and the fractions of decisions at the true node
 and ahead of it (`closest_at_true`, `closest_ahead`; `strnet.evaluation.localisation.closed_loop_trace`).
 """
 

@@ -93,8 +93,8 @@ class EpisodeLoop:
         if "closest_nodes" in extras:  # a learned localisation's trace against the true node of each pose
             from strnet.evaluation.localisation import closed_loop_trace
 
-            radius = extras.pop("localisation_radius")
-            extras.update(closed_loop_trace(np.stack(self.trajectory), episode.nodes, extras["closest_nodes"], radius))
+            trace = closed_loop_trace(np.stack(self.trajectory), episode.nodes, extras["closest_nodes"], extras["localisation_radius"])
+            extras.update(trace)
         distance = measures["distance_to_goal"].value()
         success, failure = episode_outcome(distance, episode.success_radius, self.steps, episode.max_steps, self.stuck,
                                            self.agent_done and not self.success)

@@ -171,17 +171,16 @@ def path_heading(path: np.ndarray, at_end: bool) -> float:
     return float(wrap_angle(np.arctan2(d[1], d[0])))
 
 
-def expert_drive(field: CostToGo, robot: RobotConfig, start: np.ndarray, goal_xy: np.ndarray, max_steps: int,
-                 reach: float = 0.3) -> np.ndarray:
-    """(N, 3) poses of the noise-free expert driving from `start` until it is within `reach` metres of
-    `goal_xy` or `max_steps` commands have run (kinematics only, collisions ignored, as the planner's
-    inflated grid keeps this drive clear). The drive a topological map is recorded on."""
+def noise_free_rollout(field: CostToGo, robot: RobotConfig, start: np.ndarray, max_steps: int,
+                       stop=None) -> np.ndarray:
+    """(N, 3) poses of the noise-free expert from `start` (first row) through up to `max_steps`
+    commands, kinematics only (collisions ignored, as the planner's inflated grid keeps the drive
+    clear); `stop(pose)` true ends it before the next command."""
     pose = np.asarray(start, dtype=float).copy()
     driver = ExpertDriver(field, robot)
     poses = [pose]
-    goal_xy = np.asarray(goal_xy, dtype=float)[:2]
     for _ in range(max_steps):
-        if np.linalg.norm(pose[:2] - goal_xy) < reach:
+        if stop is not None and stop(pose):
             break
         v, w = driver.command(pose)
         pose = integrate_unicycle(pose, v, w, robot.dt)
@@ -189,16 +188,17 @@ def expert_drive(field: CostToGo, robot: RobotConfig, start: np.ndarray, goal_xy
     return np.stack(poses)
 
 
+def expert_drive(field: CostToGo, robot: RobotConfig, start: np.ndarray, goal_xy: np.ndarray, max_steps: int,
+                 reach: float = 0.3) -> np.ndarray:
+    """(N, 3) poses of the noise-free expert driving from `start` until it is within `reach` metres of
+    `goal_xy` or `max_steps` commands have run. The drive a topological map is recorded on."""
+    goal_xy = np.asarray(goal_xy, dtype=float)[:2]
+    return noise_free_rollout(field, robot, start, max_steps, stop=lambda pose: np.linalg.norm(pose[:2] - goal_xy) < reach)
+
+
 def expert_waypoints(field: CostToGo, robot: RobotConfig, pose: np.ndarray, count: int) -> np.ndarray:
     """(count, 2) metres in the robot frame: where the noise-free expert, planning afresh from `pose`,
     would be after 1 .. count control steps (collisions ignored). This is the action label a
     demonstration through `pose` would carry (before division by the data's waypoint spacing)."""
     pose = np.asarray(pose, dtype=float)
-    driver = ExpertDriver(field, robot)
-    driver.plan(pose)
-    current, points = pose.copy(), []
-    for _ in range(count):
-        v, w = driver.command(current)
-        current = integrate_unicycle(current, v, w, robot.dt)
-        points.append(current[:2].copy())
-    return to_robot_frame(np.array(points), pose)
+    return to_robot_frame(noise_free_rollout(field, robot, pose, count)[1:, :2], pose)
