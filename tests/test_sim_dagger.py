@@ -101,3 +101,46 @@ def test_dagger_trajectories_are_the_policy_history_then_the_expert(tmp_path, ca
             np.testing.assert_allclose(to_robot_frame(position[context + 1 : context + 1 + n], pose), label, atol=1e-6)
             checked += 1
     assert checked == manifest["trajectories"]
+
+
+@pytest.mark.slow
+def test_node_pairs_are_the_drive_against_its_map(tmp_path, capsys):
+    """--node-pairs writes each policy drive and its map as trajectories of NAME_pairs, with the pairs of
+    `node_pairs_of_drive` on the drive's poses, and a data_config entry in the take-overs' frame spacing."""
+    from strnet.data.node_pairs import NODE_PAIRS_FILE
+    from strnet.evaluation.bench_command import build_agent
+    from strnet.evaluation.policy_agent import NavigationConfig
+    from strnet.evaluation.tasks import build_task, episode_in_scene
+    from strnet.sim.dagger import node_pairs_of_drive
+    from strnet.sim.env import NavSim, SimConfig
+
+    checkpoint = save_checkpoint(tiny_policy("nomad"), tmp_path / "policy")
+    out = tmp_path / "data"
+    assert main(["sim", "dagger", "--policy", str(checkpoint), "--out", str(out), "--scenes", "1", "--image-size", "32", "32",
+                 "--num-samples", "2", "--max-policy-steps", "12", "--takeover-every", "100", "--radius", "2",
+                 "--node-pairs", "--no-progress"]) == 0
+    assert "node pairs (2 drive and map trajectories)" in capsys.readouterr().out
+    manifest = yaml.safe_load((out / "strnet_dagger" / "sim_dataset.yaml").read_text())
+    data_config = yaml.safe_load((out / "data_config.yaml").read_text())
+    assert data_config["strnet_dagger_pairs"] == data_config["strnet_dagger"]
+    names = (out / "splits" / "strnet_dagger_pairs" / "train" / "traj_names.txt").read_text().split()
+    assert names == ["indoor_500000_drive", "indoor_500000_map"]
+
+    sim = NavSim(SimConfig(image_size=(32, 32)), render=True)
+    agent = build_agent(str(checkpoint), None, "cpu", NavigationConfig(num_samples=2, radius=2))[0]
+    episode = episode_in_scene(build_task("basic", "indoor"), 0, 500_000, sim.config)
+    frames, poses, _ = policy_drive(sim, agent, episode, 12)
+    root = out / "strnet_dagger_pairs"
+    with open(root / "indoor_500000_drive" / "traj_data.pkl", "rb") as f:
+        np.testing.assert_allclose(pickle.load(f)["position"], poses[:, :2], atol=1e-9)
+    with open(root / "indoor_500000_map" / "traj_data.pkl", "rb") as f:
+        np.testing.assert_allclose(pickle.load(f)["position"], episode.nodes[:, :2], atol=1e-9)
+    node_image = np.asarray(Image.open(root / "indoor_500000_map" / "1.jpg"), dtype=float)
+    assert np.abs(node_image - sim.observe(episode.nodes[1]).astype(float)).mean() < 4
+    with open(root / "indoor_500000_drive" / NODE_PAIRS_FILE, "rb") as f:
+        pairs = pickle.load(f)
+    expected = node_pairs_of_drive(poses, episode.nodes, radius=2, first=3)
+    assert pairs["map"] == "indoor_500000_map"
+    for key, value in zip(("frame", "node", "metres"), expected):
+        np.testing.assert_allclose(pairs[key], value, atol=1e-9)
+    assert manifest["node_pairs"] == {"name": "strnet_dagger_pairs", "trajectories": 2, "pairs": len(expected[0])}

@@ -48,6 +48,7 @@ _DATASET_KEYS = {
     "waypoint_spacing",
     "metric_waypoint_spacing",
     "weight",
+    "node_pairs",
 }
 
 
@@ -212,6 +213,7 @@ class DatasetConfig:
 
     `train` and `test` are split folders holding `traj_names.txt` (the reference layout
     `<split_dir>/<dataset>/{train,test}/`); either may be None when the split is not used.
+    `node_pairs`: draw the localisation pairs of `strnet.data.node_pairs` instead of the GNM goals.
     """
 
     name: str
@@ -224,6 +226,7 @@ class DatasetConfig:
     waypoint_spacing: int = 1
     metric_waypoint_spacing: float | None = None
     weight: float = 1.0
+    node_pairs: bool = False
     extra: dict[str, Any] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -247,6 +250,7 @@ class DatasetConfig:
         if isinstance(self.weight, (str, bool)) or not isinstance(self.weight, (int, float)):
             validation.fail(owner, "weight", self.weight, "a positive number")
         self.weight = validation.number(owner, "weight", self.weight, positive=True)
+        validation.boolean(owner, "node_pairs", self.node_pairs)
         if self.extra:
             raise ValueError(f"{owner}: unknown key(s) {sorted(self.extra)}; known keys: {', '.join(sorted(_DATASET_KEYS))}")
 

@@ -296,9 +296,12 @@ def build_datasets(
     split: str = "train",
     progress: bool = False,
 ) -> DatasetMixture:
-    """The `split` of every configured dataset that has one, concatenated (dataset_index = position in `datasets`)."""
+    """The `split` of every configured dataset that has one, concatenated (dataset_index = position in
+    `datasets`); a `node_pairs` dataset draws its localisation pairs (`strnet.data.node_pairs`)."""
+    from strnet.data.node_pairs import NodePairDataset
+
     parts = [
-        GNMDataset(config, sampling, split, dataset_index=i, progress=progress)
+        (NodePairDataset if config.node_pairs else GNMDataset)(config, sampling, split, dataset_index=i, progress=progress)
         for i, config in enumerate(datasets)
         if getattr(config, split) is not None
     ]

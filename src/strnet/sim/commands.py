@@ -70,6 +70,9 @@ def register(subparsers) -> None:
     d.add_argument("--v-noise", type=float, default=0.05, help="std of the expert's added forward speed noise (m/s)")
     d.add_argument("--w-noise", type=float, default=0.15, help="std of the expert's added turn rate noise (rad/s)")
     d.add_argument("--workers", type=int, default=1, help="processes (one renderer and one policy each)")
+    d.add_argument("--node-pairs", action="store_true",
+                   help="also write NAME_pairs: each drive's frames against its map's nodes, labelled by distance, for the "
+                        "distance head (train with node_pairs: true)")
     d.add_argument("--no-progress", action="store_true")
     d.add_argument("--overwrite", action="store_true",
                    help="write into an existing non-empty dataset folder OUT/NAME, replacing its trajectories")
@@ -111,6 +114,8 @@ def run_dagger(args) -> int:
     from strnet.outputs import refuse_existing
 
     refuse_existing(args.out / args.name, args.overwrite, "pass --overwrite to replace its trajectories")
+    if args.node_pairs:
+        refuse_existing(args.out / f"{args.name}_pairs", args.overwrite, "pass --overwrite to replace its trajectories")
     from strnet.sim.dagger import DaggerConfig, collect_dagger
     from strnet.sim.expert import NoiseConfig
 
@@ -121,12 +126,16 @@ def run_dagger(args) -> int:
         takeover_every=args.takeover_every, context=args.context,
         max_policy_steps=args.max_policy_steps, test_fraction=args.test_fraction,
         noise=NoiseConfig(v_std=args.v_noise, w_std=args.w_noise), workers=args.workers,
+        node_pairs=args.node_pairs,
     )
     summary = collect_dagger(config, progress=not args.no_progress)
     print(f"wrote {summary['trajectories']} trajectories ({summary['frames']} frames; train {summary['train']}, "
           f"test {summary['test']}) to {args.out / args.name} from {summary['policy_drives']} policy drives "
           f"({summary['policy_steps']} steps; outcomes {summary['policy_outcomes']}); metric_waypoint_spacing "
           f"{summary['metric_waypoint_spacing']:.4f} m")
+    if "node_pairs" in summary:
+        pairs = summary["node_pairs"]
+        print(f"wrote {pairs['pairs']} node pairs ({pairs['trajectories']} drive and map trajectories) to {args.out / pairs['name']}")
     return 0
 
 

@@ -13,6 +13,13 @@ drive, so that every action and distance label is the expert's, from a state the
 The output is a dataset of its own (OUT/NAME, OUT/splits/NAME, NAME's entry in OUT/data_config.yaml and
 OUT/NAME/sim_dataset.yaml); train on it beside the expert data by adding it to the training config's
 `datasets:` (its `weight` sets how often it is drawn).
+
+`node_pairs` (`--node-pairs`) also writes a second dataset, NAME_pairs, for the distance head: each
+policy drive as a trajectory, its map's node images as another, and the drive's localisation pairs
+(`strnet.data.node_pairs`): every frame with a full context against every node within `radius` of the
+node nearest to its pose (tracked as the benchmark's oracle does), labelled by the straight-line
+distance between the two poses. Its data_config entry carries NAME's frame spacing, the unit of the
+labels; train on it with `node_pairs: true` in its `datasets:` entry.
 """
 
 from __future__ import annotations
@@ -50,6 +57,7 @@ class DaggerConfig:
     noise: NoiseConfig = field(default_factory=lambda: NoiseConfig(v_std=0.05, w_std=0.15))
     min_frames: int = 12
     workers: int = 1
+    node_pairs: bool = False
 
     def __post_init__(self) -> None:
         from strnet.evaluation.policy_agent import LOCALISATION_MODES
@@ -124,9 +132,46 @@ def _agent(config: DaggerConfig, policy=None):
     return _AGENT[1]
 
 
-def _run_scenes(config: DaggerConfig, scene_indices: list[int]) -> tuple[list[dict], list[dict]]:
-    """Collect the take-over trajectories of some scenes in this process.
-    -> (one summary per trajectory, one summary per policy drive)."""
+def node_pairs_of_drive(poses: np.ndarray, node_positions: np.ndarray, radius: int, first: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The localisation pairs of a drive: for every frame from `first` on, each node within `radius` of
+    the node nearest to its pose (`nearest_node`, tracked from node 0 over every frame, as the oracle's).
+    -> (frame, node, metres) arrays, metres the straight-line distance between the two positions."""
+    from strnet.evaluation.localisation import nearest_node, window
+
+    node_positions = np.asarray(node_positions, dtype=np.float64)[:, :2]
+    frames, nodes, metres, true = [], [], [], 0
+    for t, pose in enumerate(np.asarray(poses, dtype=np.float64)):
+        true = nearest_node(pose, node_positions, true, radius)
+        if t < first:
+            continue
+        start, end = window(true, len(node_positions), radius)
+        span = np.arange(start, end + 1)
+        frames.append(np.full(len(span), t))
+        nodes.append(span)
+        metres.append(np.linalg.norm(node_positions[span] - pose[:2], axis=1))
+    if not frames:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    return np.concatenate(frames), np.concatenate(nodes), np.concatenate(metres)
+
+
+def _write_node_pairs(sim, config: DaggerConfig, episode, scene: str, frames: list, poses: np.ndarray) -> list[dict]:
+    """The drive, its map and their pairs into OUT/NAME_pairs; -> their trajectory summaries."""
+    from strnet.data.node_pairs import write_node_pairs
+    from strnet.sim.datagen import write_sim_trajectory
+
+    root = Path(config.out) / f"{config.name}_pairs"
+    drive, node_map = f"{scene}_drive", f"{scene}_map"
+    write_sim_trajectory(root, node_map, [sim.observe(pose) for pose in episode.nodes], np.asarray(episode.nodes, dtype=float))
+    write_sim_trajectory(root, drive, frames, poses)
+    frame, node, metres = node_pairs_of_drive(poses, episode.nodes, config.radius, config.context)
+    write_node_pairs(root / drive, node_map, frame, node, metres)
+    return [{"traj": name, "scene": scene, "frames": n, "pairs": p}
+            for name, n, p in ((drive, len(frames), len(frame)), (node_map, len(episode.nodes), 0))]
+
+
+def _run_scenes(config: DaggerConfig, scene_indices: list[int]) -> tuple[list[dict], list[dict], list[dict]]:
+    """Collect the take-over trajectories (and node pairs) of some scenes in this process.
+    -> (one summary per trajectory, one summary per policy drive, one per node-pair trajectory)."""
     from strnet.evaluation.tasks import build_task, episode_in_scene
     from strnet.sim.datagen import drive_expert, write_sim_trajectory
     from strnet.sim.env import NavSim, SimConfig
@@ -136,7 +181,7 @@ def _run_scenes(config: DaggerConfig, scene_indices: list[int]) -> tuple[list[di
     sim = NavSim(SimConfig(image_size=tuple(config.image_size)), render=True)
     robot = sim.config.robot
     root = Path(config.out) / config.name
-    results, drives = [], []
+    results, drives, pair_trajectories = [], [], []
     for i in scene_indices:
         seed = check_data_seed(config.seed_start + i)
         env = config.families[i % len(config.families)]
@@ -145,6 +190,8 @@ def _run_scenes(config: DaggerConfig, scene_indices: list[int]) -> tuple[list[di
             continue
         frames, poses, drive = policy_drive(sim, agent, episode, config.max_policy_steps)
         drives.append({**drive, "scene": f"{env}_{seed:06d}"})
+        if config.node_pairs:
+            pair_trajectories += _write_node_pairs(sim, config, episode, f"{env}_{seed:06d}", frames, poses)
         rng = np.random.default_rng([seed, 11])
         for t in takeover_steps(len(frames) - 1, config.takeover_every, config.context):
             cell = episode.grid.nearest_free(poses[t, :2])
@@ -162,10 +209,10 @@ def _run_scenes(config: DaggerConfig, scene_indices: list[int]) -> tuple[list[di
             results.append({"traj": traj, "scene": f"{env}_{seed:06d}", "frames": len(traj_frames),
                             "distance_sum": float(steps.sum()), "intervals": len(steps), "outcome": outcome,
                             "takeover": t})
-    return results, drives
+    return results, drives, pair_trajectories
 
 
-def _worker(payload: tuple[DaggerConfig, list[int]]) -> tuple[list[dict], list[dict]]:
+def _worker(payload: tuple[DaggerConfig, list[int]]) -> tuple[list[dict], list[dict], list[dict]]:
     config, indices = payload
     return _run_scenes(config, indices)
 
@@ -186,6 +233,7 @@ def collect_dagger(config: DaggerConfig, progress: bool = True) -> dict:
     chunks = [(config, [i]) for i in range(config.scenes)]
     results: list[dict] = []
     drives: list[dict] = []
+    pair_trajectories: list[dict] = []
     with contextlib.ExitStack() as stack:
         if config.workers == 1:
             parts = map(_worker, chunks)
@@ -194,9 +242,10 @@ def collect_dagger(config: DaggerConfig, progress: bool = True) -> dict:
 
             # One renderer and one policy per fresh process (no forked GL context).
             parts = stack.enter_context(mp.get_context("spawn").Pool(config.workers)).imap(_worker, chunks)
-        for trajectories, scene_drives in tqdm(parts, total=len(chunks), disable=not progress, unit="scene", desc="dagger"):
+        for trajectories, scene_drives, scene_pairs in tqdm(parts, total=len(chunks), disable=not progress, unit="scene", desc="dagger"):
             results.extend(trajectories)
             drives.extend(scene_drives)
+            pair_trajectories.extend(scene_pairs)
     if not results:
         raise RuntimeError(f"dagger produced no trajectories in {config.scenes} scenes")
     results.sort(key=lambda r: r["traj"])
@@ -223,4 +272,10 @@ def collect_dagger(config: DaggerConfig, progress: bool = True) -> dict:
         "context": config.context,
         "max_policy_steps": config.max_policy_steps,
     }
+    if config.node_pairs:
+        pairs_name = f"{config.name}_pairs"
+        pair_trajectories.sort(key=lambda r: r["traj"])
+        write_dataset_index(out, pairs_name, pair_trajectories, 0.0, seed=config.seed_start, spacing=summary["metric_waypoint_spacing"])
+        summary["node_pairs"] = {"name": pairs_name, "trajectories": len(pair_trajectories),
+                                 "pairs": sum(r["pairs"] for r in pair_trajectories)}
     return write_manifest(out, config, summary)

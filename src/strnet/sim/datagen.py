@@ -225,9 +225,11 @@ def waypoint_spacing(results: list[dict]) -> float:
     return sum(r["distance_sum"] for r in results) / max(sum(r["intervals"] for r in results), 1)
 
 
-def write_dataset_index(out: Path, name: str, results: list[dict], test_fraction: float, seed: int) -> tuple[list[str], list[str]]:
+def write_dataset_index(out: Path, name: str, results: list[dict], test_fraction: float, seed: int,
+                        spacing: float | None = None) -> tuple[list[str], list[str]]:
     """Write the split files OUT/splits/NAME/{train,test}/traj_names.txt (`split_by_scene`) and NAME's
-    metric_waypoint_spacing into OUT/data_config.yaml (other datasets' entries kept). -> (train, test)."""
+    metric_waypoint_spacing (`spacing`, else the results' `waypoint_spacing`) into OUT/data_config.yaml
+    (other datasets' entries kept). -> (train, test)."""
     import yaml
 
     train, test = split_by_scene(results, test_fraction, seed=seed)
@@ -237,7 +239,8 @@ def write_dataset_index(out: Path, name: str, results: list[dict], test_fraction
         (folder / "traj_names.txt").write_text("".join(f"{t}\n" for t in items))
     config_path = out / "data_config.yaml"
     data_config = (yaml.safe_load(config_path.read_text()) if config_path.exists() else {}) or {}
-    data_config[name] = {"metric_waypoint_spacing": float(round(waypoint_spacing(results), 6))}
+    spacing = waypoint_spacing(results) if spacing is None else spacing
+    data_config[name] = {"metric_waypoint_spacing": float(round(spacing, 6))}
     config_path.write_text(yaml.safe_dump(data_config, sort_keys=True))
     return train, test
 
