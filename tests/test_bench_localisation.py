@@ -220,3 +220,24 @@ def test_bench_cli_map_source_drive_records_the_maps_on_the_experts_drive(tmp_pa
     assert title.endswith("map nodes from the drive")
     with pytest.raises(ValueError, match="map_source 'teleop' is not one of"):
         build_task("basic", "indoor", map_source="teleop")
+
+
+def test_expert_localisation_benchmark_localises_beside_the_expert(tmp_path):
+    """benchmarks/expert_localisation.py: the expert drives the bench's episode to its goal, and a policy's
+    Navigator localises at every decision with a full context, the same count in both of its figures."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "expert_localisation.py"
+    spec = importlib.util.spec_from_file_location("expert_localisation", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    policy = tiny_policy("strnet")
+    [record] = module.localise_beside_the_expert(policy, "indoor", 1, (32, 32), radius=2)
+    assert record["success"]  # the expert's drive, as `strnet bench --policy expert` runs it
+    from strnet.deploy.backend import TorchBackend
+
+    assert record["decisions"] == record["steps"] - TorchBackend(policy).context_size  # observations 0 .. steps - 1, ready from the context's end
+    for key in ("top1_at_true", "closest_at_true", "closest_ahead"):
+        assert 0.0 <= record[key] <= 1.0
+    assert record["closest_at_true"] + record["closest_ahead"] <= 1.0

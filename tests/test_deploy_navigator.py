@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from strnet.deploy.backend import TorchBackend
 from strnet.deploy.navigator import Navigator, NavigatorConfig
@@ -175,6 +176,27 @@ def test_a_known_closest_node_replaces_the_learned_localisation():
     navigator.reset(_level(3))  # an image goal has no nodes
     with pytest.raises(ValueError, match="topomap"):
         navigator.step(_level(3), closest_node=0)
+
+
+@pytest.mark.parametrize("arch", ["strnet", "nomad"])
+def test_localise_is_step_without_the_action(arch):
+    """localise(frame) localises exactly as step(frame) does and samples nothing: a second navigator
+    that only localises keeps the same closest nodes, windows and distances, and its sampler's
+    generator stays as seeded."""
+    topomap = Topomap.from_frames(frames(6, seed=3))
+    stepping, watching = (Navigator(TorchBackend(tiny_policy(arch)), NavigatorConfig(radius=1), seed=5) for _ in range(2))
+    watching.backend = stepping.backend  # one policy, so the distances are comparable
+    for navigator in (stepping, watching):
+        navigator.reset(topomap, start_node=1)
+    for frame in frames(5, seed=1):
+        acted, seen = stepping.step(frame), watching.localise(frame)
+        assert seen.ready == acted.ready and seen.waypoint is None and seen.trajectories is None
+        assert (seen.closest_node, seen.window, seen.subgoal, seen.reached) == (acted.closest_node, acted.window, acted.subgoal, acted.reached)
+        if acted.ready:
+            np.testing.assert_array_equal(seen.distances, acted.distances)
+    fresh = Navigator(stepping.backend, NavigatorConfig(radius=1), seed=5)
+    assert torch.equal(watching.generator.get_state(), fresh.generator.get_state())
+    assert not torch.equal(stepping.generator.get_state(), fresh.generator.get_state())
 
 
 def test_sample_choice_follows_sample_zero_or_the_samples_mean():

@@ -199,6 +199,33 @@ class Navigator:
         `closest_node` (topomap only): the closest node known from elsewhere, used instead of the
         distance head's arg-min; the subgoal is then the next node.
         """
+        decision, cond, subgoal_index, started = self._localise(frame, closest_node)
+        if not decision.ready:
+            return decision
+        localised = time.perf_counter()
+        config = self.config
+        sample = self.backend.sample_reference if config.mode == "reference" else self.backend.sample
+        # A backend whose policy samples from the context frames (NaviBridger's cVAE prior) gets them, stacked.
+        frames = {}
+        if getattr(self.backend, "sampling_reads_frames", False):
+            context = self.cache.frames()
+            frames["obs_img"] = context.reshape(1, -1, *context.shape[2:])
+        samples = sample(cond[subgoal_index : subgoal_index + 1], config.num_samples, self.generator, **frames)
+        self.last_timings = {"localise": localised - started, "sample": time.perf_counter() - localised}
+        trajectories = samples * config.robot.metres_per_unit
+        followed = trajectories[0] if config.sample_choice == "first" else trajectories.mean(axis=0)
+        return dataclasses.replace(decision, waypoint=followed[config.waypoint_index].copy(), trajectories=trajectories)
+
+    def localise(self, frame: Any, closest_node: int | None = None) -> Decision:
+        """Add the newest frame and localise as `step` does (closest node, window distances, subgoal,
+        arrival), without sampling an action: the decision's waypoint and trajectories stay None. For a
+        robot that something else drives (a teleoperator, the benchmark's expert), to see where the
+        distance head places it on the map; the next `step` goes on from this closest node."""
+        return self._localise(frame, closest_node)[0]
+
+    def _localise(self, frame: Any, closest_node: int | None) -> tuple[Decision, np.ndarray | None, int, float]:
+        """Push the frame and localise. -> (decision without actions, the window's conditions, the
+        subgoal's index in the window, the start time of the localisation)."""
         config = self.config
         if self.task == "none":
             raise ValueError(f"{self.backend.arch} cannot explore (no goal masking): call reset(topomap or goal image) first")
@@ -213,7 +240,7 @@ class Navigator:
         self.steps += 1
         if not self.cache.full:
             if not config.pad_context:
-                return Decision(step=step, ready=False, task=self.task, closest_node=self._closest_or_none())
+                return Decision(step=step, ready=False, task=self.task, closest_node=self._closest_or_none()), None, 0, 0.0
             self.cache.pad_to_capacity()
 
         started = time.perf_counter()
@@ -242,29 +269,9 @@ class Navigator:
             else:
                 threshold = config.goal_threshold if config.goal_threshold is not None else config.close_threshold
                 reached = bool(distances[0] < threshold)
-        localised = time.perf_counter()
-        sample = self.backend.sample_reference if config.mode == "reference" else self.backend.sample
-        # A backend whose policy samples from the context frames (NaviBridger's cVAE prior) gets them, stacked.
-        frames = {}
-        if getattr(self.backend, "sampling_reads_frames", False):
-            context = self.cache.frames()
-            frames["obs_img"] = context.reshape(1, -1, *context.shape[2:])
-        samples = sample(cond[subgoal_index : subgoal_index + 1], config.num_samples, self.generator, **frames)
-        self.last_timings = {"localise": localised - started, "sample": time.perf_counter() - localised}
-        trajectories = samples * config.robot.metres_per_unit
-        followed = trajectories[0] if config.sample_choice == "first" else trajectories.mean(axis=0)
-        return Decision(
-            step=step,
-            ready=True,
-            task=self.task,
-            waypoint=followed[config.waypoint_index].copy(),
-            trajectories=trajectories,
-            distances=distances,
-            window=window,
-            closest_node=self._closest_or_none(),
-            subgoal=subgoal,
-            reached=bool(reached),
-        )
+        decision = Decision(step=step, ready=True, task=self.task, distances=distances, window=window,
+                            closest_node=self._closest_or_none(), subgoal=subgoal, reached=bool(reached))
+        return decision, cond, subgoal_index, started
 
     def goal_frames_for_explore(self) -> np.ndarray:
         """The stand-in goal image of exploration, (1, 3, H, W) zeros (masked out by the policy)."""
