@@ -217,10 +217,15 @@ class GNMDataset(Dataset):
                 if actions.shape[1] == 4:
                     actions[:, 3] = -actions[:, 3]
                 goal_pos = goal_pos * np.array([1.0, -1.0])
-        names = self.index.table.names
+        return self.sample_dict(i, traj, t, goal_traj, goal_frame, obs, goal, actions, distance, mask, goal_pos, negative)
+
+    def sample_dict(self, i: int, traj: int, t: int, goal_traj: int, goal_frame: int, obs: np.ndarray, goal: np.ndarray,
+                    actions: np.ndarray, distance: int, mask: bool, goal_pos: np.ndarray, negative: bool) -> dict[str, Any]:
+        """Sample i as the collate function and the trainer read it (keys in the module docstring)."""
+        names, normalize = self.index.table.names, self.sampling.normalize_images
         return {
-            "obs_image": frames_to_tensor(np.ascontiguousarray(obs), sampling.normalize_images),
-            "goal_image": frames_to_tensor(np.ascontiguousarray(goal), sampling.normalize_images),
+            "obs_image": frames_to_tensor(np.ascontiguousarray(obs), normalize),
+            "goal_image": frames_to_tensor(np.ascontiguousarray(goal), normalize),
             "actions": torch.as_tensor(actions, dtype=torch.float32),
             "distance": torch.tensor(distance, dtype=torch.int64),
             "action_mask": torch.tensor(float(mask), dtype=torch.float32),

@@ -29,10 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
-
 from strnet.data.dataset import GNMDataset
-from strnet.data.image import frames_to_tensor
 
 NODE_PAIRS_FILE = "node_pairs.pkl"
 PAIR_KEYS = ("map", "frame", "node", "metres")
@@ -109,19 +106,5 @@ class NodePairDataset(GNMDataset):
         if self.split == "train" and sampling.flip_prob > 0:
             if np.random.default_rng((sampling.seed, self.epoch, i, 1)).uniform() < sampling.flip_prob:
                 obs, goal = obs[:, :, ::-1], goal[:, :, ::-1]  # a mirrored scene: the same distance
-        names = self.index.table.names
-        return {
-            "obs_image": frames_to_tensor(np.ascontiguousarray(obs), sampling.normalize_images),
-            "goal_image": frames_to_tensor(np.ascontiguousarray(goal), sampling.normalize_images),
-            "actions": torch.zeros(sampling.len_traj_pred, 4 if sampling.learn_angle else 2),
-            "distance": torch.tensor(distance, dtype=torch.int64),
-            "action_mask": torch.tensor(0.0),
-            "goal_pos": torch.zeros(2),
-            "dataset_index": torch.tensor(self.dataset_index, dtype=torch.int64),
-            "trajectory": names[traj],
-            "current_index": torch.tensor(t, dtype=torch.int64),
-            "goal_trajectory": names[map_id],
-            "goal_index": torch.tensor(node, dtype=torch.int64),
-            "goal_is_negative": torch.tensor(False),
-            "sample_index": torch.tensor(i, dtype=torch.int64),
-        }
+        actions = np.zeros((sampling.len_traj_pred, 4 if sampling.learn_angle else 2))
+        return self.sample_dict(i, traj, t, map_id, node, obs, goal, actions, distance, False, np.zeros(2), False)
