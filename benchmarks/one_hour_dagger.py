@@ -15,10 +15,11 @@ wall time; OUT/logs holds their output. The last run folder is the policy to ben
 
     .venv/bin/python benchmarks/one_hour_dagger.py --data data --out runs/hour_dagger \
         [--config cpu_strnet.yaml] [--minutes 30 15 15] [--steps 5600 2800 2800] [--lr 4e-4 2e-4 2e-4] \
-        [--scenes 200] [--seed-start 600000] [--workers 2] [--set KEY=VALUE ...]
+        [--scenes 200] [--seed-start 600000] [--workers 2] [--node-pairs] [--set KEY=VALUE ...]
     .venv/bin/strnet bench --policy runs/hour_dagger/train_2 --task basic --image-size 32 32 --out bench/hour_dagger
 
---data is the folder of `strnet sim generate` (the README's 3,000-scene command). --steps sets each
+--data is the folder of `strnet sim generate` (the README's 3,000-scene command). --node-pairs adds each
+round's node pairs (`strnet.data.node_pairs`) to the fine-tunes as datasets of their own. --steps sets each
 stage's `max_steps` (its cosine schedule ends there; 140-190 steps of 32 per minute were measured on
 both cores of the 2-core machine), --minutes its `max_minutes`, whichever comes first ends the stage.
 """
@@ -76,6 +77,8 @@ def main() -> None:
     parser.add_argument("--image-size", type=int, nargs=2, default=[32, 32])
     parser.add_argument("--workers", type=int, default=2, help="collection processes")
     parser.add_argument("--close-threshold", default="inf", help="the collection drives' close threshold")
+    parser.add_argument("--node-pairs", action="store_true",
+                        help="each round also collects its drives' node pairs (sim dagger --node-pairs) for the fine-tunes")
     parser.add_argument("--set", dest="overrides", nargs="*", default=[], metavar="KEY=VALUE",
                         help="more training config overrides, for every stage")
     args = parser.parse_args()
@@ -108,9 +111,14 @@ def main() -> None:
                     "--out", str(folder), "--name", f"strnet_dagger{stage}", "--scenes", str(args.scenes),
                     "--seed-start", str(args.seed_start + (stage - 1) * args.scenes),
                     "--image-size", *map(str, args.image_size), "--close-threshold", args.close_threshold,
-                    "--workers", str(args.workers), "--no-progress", "--overwrite"], out, env)
+                    "--workers", str(args.workers), "--no-progress", "--overwrite",
+                    *(["--node-pairs"] if args.node_pairs else [])], out, env)
                 record(round_name, seconds, kind="collection")
             data += dataset_overrides(f"strnet_dagger{stage}", folder, spacing, with_test=False)
+            if args.node_pairs:
+                name = f"strnet_dagger{stage}_pairs"
+                data += [*dataset_overrides(name, folder, spacing, with_test=False),
+                         f"datasets.{name}.node_pairs=true", f"datasets.{name}.negative_mining=false"]
         run_name = f"train_{stage}"
         run_dir = out / run_name
         if run_name in summary["stages"]:
