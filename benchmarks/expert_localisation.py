@@ -9,7 +9,8 @@ actions). Two figures per episode, each over the decisions with a full context:
   `learned_top1` that `strnet bench --localisation oracle` records while the policy drives.
 * `closest_at_true` / `closest_ahead`: the Navigator localising on its own (its window follows its own
   closest node, as in `strnet bench`), the share of decisions at the true node and ahead of it, as the
-  records of a learned-localisation bench run carry them.
+  records of a learned-localisation bench run carry them, with `facing_away`, the share of decisions
+  the robot took facing more than 45 degrees from its true node's heading.
 
 Read against the policy's bench records on the same episodes, the two say whether the head loses
 its place because of the states the policy drives into or on the expert's states too.
@@ -65,7 +66,7 @@ def localise_beside_the_expert(policy, env: str, episodes: int, image_size: tupl
         trace = closed_loop_trace(np.stack(loop.trajectory), episode.nodes, closest, radius)
         records.append({"env": env, "episode": index, "seed": episode.seed, "steps": loop.steps, "success": loop.success,
                         "decisions": decisions, "top1_at_true": hits / decisions if decisions else float("nan"),
-                        "closest_at_true": trace["closest_at_true"], "closest_ahead": trace["closest_ahead"]})
+                        **{key: trace[key] for key in ("closest_at_true", "closest_ahead", "facing_away")}})
     return records
 
 
@@ -94,12 +95,13 @@ def main() -> None:
                 f.write(json.dumps(record) + "\n")
             weights = np.array([r["decisions"] for r in records], dtype=float)
             summary[env] = {key: float(np.average([r[key] for r in records], weights=weights))
-                            for key in ("top1_at_true", "closest_at_true", "closest_ahead")}
+                            for key in ("top1_at_true", "closest_at_true", "closest_ahead", "facing_away")}
             summary[env].update(episodes=len(records), decisions=int(weights.sum()), expert_success=float(np.mean([r["success"] for r in records])))
     (args.out / "summary.json").write_text(json.dumps({"policy": str(args.policy), **summary}, indent=2))
-    print("env      top-1 at the true node   closest at true / ahead   decisions")
+    print("env      top-1 at the true node   closest at true / ahead   facing away   decisions")
     for env, row in summary.items():
-        print(f"{env:8s} {row['top1_at_true']:22.3f}   {row['closest_at_true']:.3f} / {row['closest_ahead']:.3f}   {row['decisions']:9d}")
+        print(f"{env:8s} {row['top1_at_true']:22.3f}   {row['closest_at_true']:.3f} / {row['closest_ahead']:.3f}"
+              f"   {row['facing_away']:11.3f}   {row['decisions']:9d}")
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ import pytest
 from helpers.deploy import save_checkpoint, tiny_policy
 
 from strnet.cli import main
-from strnet.evaluation.localisation import closed_loop_trace, nearest_node
+from strnet.evaluation.localisation import closed_loop_trace, heading_offsets, nearest_node
 from strnet.evaluation.policy_agent import NavigationConfig, PolicyAgent
 from strnet.evaluation.report import comparison_markdown, summary_markdown, summary_table
 from strnet.evaluation.runner import run_episode
@@ -107,14 +107,20 @@ def test_learned_agent_records_its_mode_and_its_closest_nodes_against_the_true_o
     rows = summary_table([record, {**record, "episode": 1}])
     assert rows[0]["closest_at_true"] == pytest.approx(record["closest_at_true"])
     assert "Closest node at true / ahead (%)" in summary_markdown(rows)
+    assert rows[0]["facing_away"] == pytest.approx(record["facing_away"])
+    assert "Facing away / closest at true facing the map (%)" in summary_markdown(rows)
 
 
 def test_closed_loop_trace_counts_the_steps_ahead_and_skips_the_unready_ones():
-    nodes = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0]])
-    poses = np.array([[0.1, 0.0, 0.0], [0.9, 0.0, 0.0], [1.2, 0.0, 0.0], [2.1, 0.0, 0.0], [2.9, 0.0, 0.0]])
+    nodes = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0], [3.0, 0.0, 3.0]])
+    poses = np.array([[0.1, 0.0, 0.0], [0.9, 0.0, 0.0], [1.2, 0.0, 1.0], [2.1, 0.0, -0.5], [2.9, 0.0, 0.0]])
     trace = closed_loop_trace(poses, nodes, [-1, 1, 3, 1], radius=4)  # decisions at the first four poses
     assert trace["true_nodes"] == [0, 1, 1, 2]
     assert trace["closest_at_true"] == pytest.approx(1 / 3) and trace["closest_ahead"] == pytest.approx(1 / 3)
+    # the decision at pose 2 faces 57 deg from node 1's heading: away; the other two at the true node or not
+    assert trace["facing_away"] == pytest.approx(1 / 3) and trace["closest_at_true_facing"] == pytest.approx(1 / 2)
+    np.testing.assert_allclose(heading_offsets(poses, nodes, [0, 1, 1, 2, 3]), np.degrees([0.0, 0.0, 1.0, 0.5, 3.0]))
+    np.testing.assert_allclose(heading_offsets([[0, 0, 3.0]], [[0, 0, -3.0]], [0]), np.degrees([2 * np.pi - 6.0]))
 
 
 def test_navigation_config_rejects_an_unknown_mode():
@@ -238,6 +244,6 @@ def test_expert_localisation_benchmark_localises_beside_the_expert(tmp_path):
     from strnet.deploy.backend import TorchBackend
 
     assert record["decisions"] == record["steps"] - TorchBackend(policy).context_size  # observations 0 .. steps - 1, ready from the context's end
-    for key in ("top1_at_true", "closest_at_true", "closest_ahead"):
+    for key in ("top1_at_true", "closest_at_true", "closest_ahead", "facing_away"):
         assert 0.0 <= record[key] <= 1.0
     assert record["closest_at_true"] + record["closest_ahead"] <= 1.0

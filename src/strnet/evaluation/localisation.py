@@ -43,6 +43,9 @@ from strnet.evaluation.tasks import NODE_SPACING_M
 
 # The Navigator's default search radius (`strnet.deploy.navigator.NavigatorConfig`).
 NAVIGATOR_RADIUS = 4
+# Beyond this heading offset from a node (degrees), the node's view centre lies outside the simulated
+# camera's 75-degree field of view: the robot "faces away" from its map (`closed_loop_trace`).
+FACING_AWAY_DEG = 45.0
 METRICS = ("loc_top1", "loc_within1", "loc_top1_chance", "loc_spearman", "loc_distance_spread", "loc_frames", "loc_pairs")
 
 
@@ -251,23 +254,36 @@ def nearest_node(position: np.ndarray, node_positions: np.ndarray, previous: int
     return start + int(np.argmin(gaps))
 
 
-def closed_loop_trace(poses: np.ndarray, node_positions: np.ndarray, closest_nodes: list[int], radius: int) -> dict:
+def heading_offsets(poses: np.ndarray, node_poses: np.ndarray, nodes: Sequence[int]) -> np.ndarray:
+    """Degrees in [0, 180] between each pose's heading and the heading of its node (`nodes[i]` for
+    `poses[i]`); a map node faces along the route, so this is how far the robot looks away from it."""
+    poses, node_poses = np.asarray(poses, dtype=np.float64), np.asarray(node_poses, dtype=np.float64)
+    offsets = poses[: len(nodes), 2] - node_poses[np.asarray(nodes, dtype=np.int64), 2]
+    return np.degrees(np.abs((offsets + np.pi) % (2 * np.pi) - np.pi))
+
+
+def closed_loop_trace(poses: np.ndarray, node_poses: np.ndarray, closest_nodes: list[int], radius: int) -> dict:
     """Where a learned closest node stood against the true one during a closed-loop episode.
 
     `closest_nodes[i]` is the Navigator's closest node at decision i, taken at `poses[i]` (the episode's
     driven poses, one per decision and then the final one; -1 where the Navigator was not ready yet).
     The true node follows the robot's pose as the oracle's does (`nearest_node`, from node 0, in the
     same window). -> the per-step true nodes, `closest_at_true` (fraction of the localised decisions
-    whose closest node is the true one) and `closest_ahead` (fraction whose closest node lies ahead of
-    it along the map)."""
+    whose closest node is the true one), `closest_ahead` (fraction whose closest node lies ahead of
+    it along the map), `facing_away` (fraction taken facing more than FACING_AWAY_DEG from the true
+    node's heading, `heading_offsets`) and `closest_at_true_facing` (`closest_at_true` over the others)."""
     true, previous = [], 0
     for pose in np.asarray(poses, dtype=np.float64)[: len(closest_nodes)]:
-        previous = nearest_node(pose, node_positions, previous, radius)
+        previous = nearest_node(pose, node_poses, previous, radius)
         true.append(previous)
     learned = np.asarray(closest_nodes, dtype=np.int64)
     localised = learned >= 0
     learned, truth = learned[localised], np.asarray(true, dtype=np.int64)[localised]
-    steps = len(truth)
+    away = heading_offsets(poses, node_poses, true)[localised] > FACING_AWAY_DEG if len(true) else np.zeros(0, bool)
+    hits = learned == truth
+    nan = float("nan")
     return {"true_nodes": true,
-            "closest_at_true": float(np.mean(learned == truth)) if steps else float("nan"),
-            "closest_ahead": float(np.mean(learned > truth)) if steps else float("nan")}
+            "closest_at_true": float(np.mean(hits)) if len(truth) else nan,
+            "closest_ahead": float(np.mean(learned > truth)) if len(truth) else nan,
+            "facing_away": float(np.mean(away)) if len(truth) else nan,
+            "closest_at_true_facing": float(np.mean(hits[~away])) if (~away).any() else nan}

@@ -22,7 +22,7 @@ from strnet.evaluation.metrics import summarize
 # Per-step figures of oracle-localisation episodes, averaged over every step of a task/environment.
 ORACLE_FIGURES = ("learned_top1", "label_bearing_error_deg", "label_bearing_deg")
 # The same for learned-localisation episodes: the closest node against the true one.
-LEARNED_FIGURES = ("closest_at_true", "closest_ahead")
+LEARNED_FIGURES = ("closest_at_true", "closest_ahead", "facing_away", "closest_at_true_facing")
 
 
 def summary_table(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -37,6 +37,11 @@ def summary_table(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         for key in ORACLE_FIGURES + LEARNED_FIGURES:
             if any(key in r for r in group):
                 row[key] = float(sum(r[key] * r["steps"] for r in group if key in r) / max(steps, 1))  # over all steps
+        if "closest_at_true_facing" in row:  # over the steps facing the map only
+            facing = [(r["closest_at_true_facing"], r["steps"] * (1 - r["facing_away"])) for r in group
+                      if not math.isnan(r.get("closest_at_true_facing", math.nan))]
+            weight = sum(w for _, w in facing)
+            row["closest_at_true_facing"] = float(sum(v * w for v, w in facing) / weight) if weight > 0 else math.nan
         agent_s = sum(r["agent_time_s"] for r in group)
         sim_s = sum(r["sim_time_s"] for r in group)
         row["steps"] = steps
@@ -65,9 +70,9 @@ def summary_markdown(rows: Sequence[dict[str, Any]], title: str = "") -> str:
     lines += [
         "| Task | Env | Episodes | SR (%) | Collisions | Path length (m) | SPL | Control steps/s |"
         + (" Learned top-1 (%) |" if top1 else "") + (" Bearing error / label bearing (deg) |" if bearing else "")
-        + (" Closest node at true / ahead (%) |" if trace else ""),
+        + (" Closest node at true / ahead (%) | Facing away / closest at true facing the map (%) |" if trace else ""),
         "|---|---|---:|---:|---:|---:|---:|---:|" + ("---:|" if top1 else "") + ("---:|" if bearing else "")
-        + ("---:|" if trace else ""),
+        + ("---:|---:|" if trace else ""),
     ]
     for r in rows:
         pl = "-" if math.isnan(r["path_length_mean"]) else f"{r['path_length_mean']:.2f} ± {r['path_length_std']:.2f}"
@@ -76,7 +81,8 @@ def summary_markdown(rows: Sequence[dict[str, Any]], title: str = "") -> str:
             f"{pl} | {_fmt(r['spl'], '.2f')} | {_fmt(r['control_steps_per_s'], '.0f')} |"
             + (f" {_fmt(100 * r['learned_top1'] if 'learned_top1' in r else None, '.0f')} |" if top1 else "")
             + (f" {_fmt(r.get('label_bearing_error_deg'), '.1f')} / {_fmt(r.get('label_bearing_deg'), '.1f')} |" if bearing else "")
-            + (f" {_pct(r.get('closest_at_true'))} / {_pct(r.get('closest_ahead'))} |" if trace else "")
+            + (f" {_pct(r.get('closest_at_true'))} / {_pct(r.get('closest_ahead'))} |"
+               f" {_pct(r.get('facing_away'))} / {_pct(r.get('closest_at_true_facing'))} |" if trace else "")
         )
     return "\n".join(lines) + "\n"
 
