@@ -170,6 +170,9 @@ def test_bench_cli_refuses_an_arrival_threshold_for_reference_agents(tmp_path, c
     rc = main(["bench", "--policy", "random", "--close-threshold", "inf", "--episodes", "1", "--out", str(tmp_path / "b"),
                "--no-progress"])
     assert rc == 2 and "--close-threshold applies to a learned policy" in capsys.readouterr().err
+    rc = main(["bench", "--policy", "expert", "--lookahead", "1", "--episodes", "1", "--out", str(tmp_path / "b"),
+               "--no-progress"])
+    assert rc == 2 and "--lookahead applies to a learned policy" in capsys.readouterr().err
     assert not (tmp_path / "b").exists()
 
 
@@ -177,8 +180,8 @@ def test_agent_label_names_the_options_that_are_not_the_reference():
     from strnet.evaluation.policy_agent import agent_label
 
     assert agent_label("runs/a", NavigationConfig()) == "a, learned localisation"
-    label = agent_label("runs/a", NavigationConfig(close_threshold=float("inf"), arrival_threshold=3.0, radius=2))
-    assert label == "a, learned localisation, radius 2, close threshold inf, arrival below distance 3"
+    label = agent_label("runs/a", NavigationConfig(close_threshold=float("inf"), arrival_threshold=3.0, radius=2, lookahead=1))
+    assert label == "a, learned localisation, radius 2, close threshold inf, arrival below distance 3, subgoal 1 node(s) further"
 
 
 @pytest.mark.slow
@@ -187,10 +190,10 @@ def test_bench_cli_passes_the_navigation_options(tmp_path):
     out = tmp_path / "bench"
     rc = main(["bench", "--policy", str(checkpoint), "--task", "basic", "--env", "outdoor", "--episodes", "1", "--out", str(out),
                "--image-size", "32", "32", "--num-samples", "2", "--plots", "0", "--close-threshold", "inf",
-               "--arrival-threshold", "2.5", "--no-progress"])
+               "--arrival-threshold", "2.5", "--lookahead", "1", "--no-progress"])
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["title"].endswith("learned localisation, close threshold inf, arrival below distance 2.5")
+    assert summary["title"].endswith("learned localisation, close threshold inf, arrival below distance 2.5, subgoal 1 node(s) further")
     assert len((out / "episodes.jsonl").read_text().splitlines()) == 1
 
 

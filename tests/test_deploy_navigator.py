@@ -199,6 +199,26 @@ def test_localise_is_step_without_the_action(arch):
     assert not torch.equal(stepping.generator.get_state(), fresh.generator.get_state())
 
 
+def test_lookahead_moves_the_subgoal_further_within_the_window():
+    """lookahead k: the subgoal k nodes beyond the reference's choice, learned or given closest node,
+    clipped to the window's last node; the closest node and arrival do not change."""
+    topomap = Topomap.from_frames([_level(i) for i in range(10)])
+    reference = Navigator(LineBackend(), NavigatorConfig(radius=2, close_threshold=0.0))
+    further = Navigator(LineBackend(), NavigatorConfig(radius=2, close_threshold=0.0, lookahead=1))
+    for navigator in (reference, further):
+        navigator.reset(topomap, start_node=4)
+    a, b = reference.step(_level(4)), further.step(_level(4))
+    assert (a.closest_node, a.subgoal) == (4, 4) and (b.closest_node, b.subgoal) == (4, 5)
+    a, b = reference.step(_level(4), closest_node=4), further.step(_level(4), closest_node=4)
+    assert (a.subgoal, b.subgoal) == (5, 6)
+    far = Navigator(LineBackend(), NavigatorConfig(radius=2, close_threshold=0.0, lookahead=5))
+    far.reset(topomap, start_node=4)
+    decision = far.step(_level(4))
+    assert decision.window == (2, 6) and decision.subgoal == 6 and decision.closest_node == 4 and not decision.reached
+    with pytest.raises(ValueError, match="lookahead=-1"):
+        NavigatorConfig(lookahead=-1)
+
+
 def test_sample_choice_follows_sample_zero_or_the_samples_mean():
     topomap = Topomap.from_frames(frames(5, seed=2))
     runs = {}

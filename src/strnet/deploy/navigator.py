@@ -67,6 +67,7 @@ class NavigatorConfig:
     close_threshold: float = 3.0
     goal_threshold: float | None = None  # image-goal stop distance; None means close_threshold
     arrival_threshold: float | None = None  # topomap: arrival also needs the last node's distance below it
+    lookahead: int = 0  # topomap: the subgoal this many nodes beyond the reference's (clipped to the window)
     waypoint_index: int = 2
     num_samples: int = 8
     sample_choice: str = "first"  # SAMPLE_CHOICES: sample 0 as the reference, or the samples' mean
@@ -80,6 +81,8 @@ class NavigatorConfig:
             self.robot = RobotConfig.from_mapping(self.robot)
         if not isinstance(self.radius, int) or self.radius < 0:
             raise ValueError(f"NavigatorConfig: radius={self.radius!r} must be an integer >= 0")
+        if isinstance(self.lookahead, bool) or not isinstance(self.lookahead, int) or self.lookahead < 0:
+            raise ValueError(f"NavigatorConfig: lookahead={self.lookahead!r} must be an integer >= 0")
         if isinstance(self.close_threshold, bool) or not isinstance(self.close_threshold, (int, float)) or self.close_threshold < 0:
             raise ValueError(f"NavigatorConfig: close_threshold={self.close_threshold!r} must be a number >= 0")
         for key in ("goal_threshold", "arrival_threshold"):
@@ -257,6 +260,7 @@ class Navigator:
             else:
                 best = self.closest_node - start
                 subgoal_index = min(best + 1, len(distances) - 1)
+            subgoal_index = min(subgoal_index + config.lookahead, len(distances) - 1)
             if self.subgoal_hook is not None and self.task == "topomap":
                 node = int(self.subgoal_hook(start + subgoal_index, len(self.goal_frames)))
                 subgoal_index = min(max(node - start, 0), end - start)

@@ -48,6 +48,9 @@ def register(subparsers) -> None:
     p.add_argument("--arrival-threshold", type=float, default=None,
                    help="policy agents: declare arrival only when the last node is the closest and its predicted distance "
                         "is below this (default: the reference's rule, the last node being the closest)")
+    p.add_argument("--lookahead", type=int, default=0,
+                   help="policy agents: the subgoal this many nodes beyond the reference's choice (clipped to the window; "
+                        "0: the reference's subgoal)")
     p.add_argument("--node-spacing", type=float, default=None,
                    help=f"metres between topological-map nodes along each route (default: the tasks', {NODE_SPACING_M:g} m)")
     p.add_argument("--map-source", choices=MAP_SOURCES, default=None,
@@ -128,7 +131,8 @@ def run(args) -> int:
     # Loaded (and checked to be a navigation policy) before a simulator starts, for either runner.
     policy = None if args.policy in AGENTS else load_navigation_policy(args.policy, args.arch, args.device)
     navigation = NavigationConfig(num_samples=args.num_samples, localisation=args.localisation, sample_choice=args.sample_choice,
-                                  radius=args.radius, close_threshold=args.close_threshold, arrival_threshold=args.arrival_threshold)
+                                  radius=args.radius, close_threshold=args.close_threshold, arrival_threshold=args.arrival_threshold,
+                                  lookahead=args.lookahead)
     if args.batch_episodes > 1:
         from strnet.evaluation.batched_runner import build_agents, run_tasks_batched
 

@@ -67,7 +67,7 @@ def refuse_policy_options(spec: str, navigation: NavigationConfig) -> None:
                          "the distance head (the expert localises with the true pose, the random agent not at all)")
     if sample_choice != "first":
         raise ValueError(f"--sample-choice {sample_choice} applies to a learned policy; the {spec!r} agent samples nothing")
-    for key in ("radius", "close_threshold", "arrival_threshold"):
+    for key in ("radius", "close_threshold", "arrival_threshold", "lookahead"):
         if getattr(navigation, key) != getattr(NavigationConfig, key):  # the dataclass field's default
             flag = "--" + key.replace("_", "-")
             raise ValueError(f"{flag} applies to a learned policy's topological-map navigation; the {spec!r} agent does not use it")
@@ -84,6 +84,8 @@ def agent_label(spec: str, navigation: NavigationConfig) -> str:
         label += f", close threshold {navigation.close_threshold:g}"
     if navigation.arrival_threshold is not None:
         label += f", arrival below distance {navigation.arrival_threshold:g}"
+    if navigation.lookahead:
+        label += f", subgoal {navigation.lookahead} node(s) further"
     return label
 
 
