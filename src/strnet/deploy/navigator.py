@@ -18,6 +18,9 @@ Reference semantics (visualnav-transformer `deployment/src/navigate.py`, `explor
   node's predicted distance below it, the goal image's rule applied to the last node. The reference's
   rule stops wherever the arg-min first lands on the last node, which with a window of 2 * radius + 1
   nodes can be up to `radius` nodes short of the goal.
+- `lookahead` (our option; 0 is the reference): a topomap's subgoal moves that many nodes further,
+  clipped to the window, so that on a dense map the goal image the policy follows is as far ahead as
+  the goals it was trained to act on.
 - explore: the goal is masked (NoMaD's key padding; STRNet's learned null token, our extension) with
   an all-zero goal image in place of the reference's random one (it is masked out either way).
 - `num_samples` trajectories are sampled from the subgoal's condition; waypoint `waypoint_index` of
