@@ -29,7 +29,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from strnet.data.dataset import GNMDataset
+from strnet.outputs import atomic_file
 
 NODE_PAIRS_FILE = "node_pairs.pkl"
 PAIR_KEYS = ("map", "frame", "node", "metres")
@@ -40,10 +42,8 @@ def write_node_pairs(folder: Path, map_trajectory: str, frames: np.ndarray, node
     frames, nodes, metres = np.asarray(frames, np.int64), np.asarray(nodes, np.int64), np.asarray(metres, np.float64)
     if not len(frames) == len(nodes) == len(metres):
         raise ValueError(f"node pairs need equally many frames, nodes and distances, got {len(frames)}, {len(nodes)}, {len(metres)}")
-    partial = Path(folder) / f".{NODE_PAIRS_FILE}.partial"
-    with open(partial, "wb") as f:
+    with atomic_file(Path(folder) / NODE_PAIRS_FILE) as temp, open(temp, "wb") as f:
         pickle.dump({"map": str(map_trajectory), "frame": frames, "node": nodes, "metres": metres}, f)
-    partial.replace(Path(folder) / NODE_PAIRS_FILE)
 
 
 def read_node_pairs(path: Path) -> dict[str, Any]:

@@ -40,6 +40,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from strnet.evaluation.tasks import NODE_SPACING_M
+from strnet.geometry import wrap_angle
 
 # The Navigator's default search radius (`strnet.deploy.navigator.NavigatorConfig`).
 NAVIGATOR_RADIUS = 4
@@ -259,7 +260,7 @@ def heading_offsets(poses: np.ndarray, node_poses: np.ndarray, nodes: Sequence[i
     `poses[i]`); a map node faces along the route, so this is how far the robot looks away from it."""
     poses, node_poses = np.asarray(poses, dtype=np.float64), np.asarray(node_poses, dtype=np.float64)
     offsets = poses[: len(nodes), 2] - node_poses[np.asarray(nodes, dtype=np.int64), 2]
-    return np.degrees(np.abs((offsets + np.pi) % (2 * np.pi) - np.pi))
+    return np.degrees(np.abs(wrap_angle(offsets)))
 
 
 def closed_loop_trace(poses: np.ndarray, node_poses: np.ndarray, closest_nodes: list[int], radius: int) -> dict:
@@ -279,7 +280,7 @@ def closed_loop_trace(poses: np.ndarray, node_poses: np.ndarray, closest_nodes: 
     learned = np.asarray(closest_nodes, dtype=np.int64)
     localised = learned >= 0
     learned, truth = learned[localised], np.asarray(true, dtype=np.int64)[localised]
-    away = heading_offsets(poses, node_poses, true)[localised] > FACING_AWAY_DEG if len(true) else np.zeros(0, bool)
+    away = heading_offsets(poses, node_poses, true)[localised] > FACING_AWAY_DEG
     hits = learned == truth
     nan = float("nan")
     return {"true_nodes": true,

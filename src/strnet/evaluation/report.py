@@ -21,8 +21,9 @@ from strnet.evaluation.metrics import summarize
 
 # Per-step figures of oracle-localisation episodes, averaged over every step of a task/environment.
 ORACLE_FIGURES = ("learned_top1", "label_bearing_error_deg", "label_bearing_deg")
-# The same for learned-localisation episodes: the closest node against the true one.
-LEARNED_FIGURES = ("closest_at_true", "closest_ahead", "facing_away", "closest_at_true_facing")
+# The same for learned-localisation episodes: the closest node against the true one, and how often the
+# robot faced away from it; `closest_at_true_facing` is averaged over the steps facing the map only.
+LEARNED_FIGURES = ("closest_at_true", "closest_ahead", "facing_away")
 
 
 def summary_table(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -37,7 +38,7 @@ def summary_table(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         for key in ORACLE_FIGURES + LEARNED_FIGURES:
             if any(key in r for r in group):
                 row[key] = float(sum(r[key] * r["steps"] for r in group if key in r) / max(steps, 1))  # over all steps
-        if "closest_at_true_facing" in row:  # over the steps facing the map only
+        if any("closest_at_true_facing" in r for r in group):
             facing = [(r["closest_at_true_facing"], r["steps"] * (1 - r["facing_away"])) for r in group
                       if not math.isnan(r.get("closest_at_true_facing", math.nan))]
             weight = sum(w for _, w in facing)
