@@ -176,12 +176,31 @@ def test_bench_cli_refuses_an_arrival_threshold_for_reference_agents(tmp_path, c
     assert not (tmp_path / "b").exists()
 
 
+def test_bench_cli_refuses_a_waypoint_index_for_agents_that_follow_none(tmp_path, capsys):
+    rc = main(["bench", "--policy", "expert", "--waypoint-index", "4", "--episodes", "1", "--out", str(tmp_path / "b"),
+               "--no-progress"])
+    assert rc == 2 and "--waypoint-index applies to a learned policy or the 'labels' agent" in capsys.readouterr().err
+    assert not (tmp_path / "b").exists()
+
+
+def test_labels_agent_follows_the_waypoint_index():
+    from strnet.evaluation.policy_agent import build_reference_agent, reference_agent_label
+
+    navigation = NavigationConfig(waypoint_index=4)
+    assert build_reference_agent("labels", navigation).waypoint_index == 4
+    assert build_reference_agent("labels", NavigationConfig()).waypoint_index == 2
+    assert reference_agent_label("labels", navigation) == "labels, waypoint 4 followed"
+    assert reference_agent_label("labels", NavigationConfig()) == "labels"
+
+
 def test_agent_label_names_the_options_that_are_not_the_reference():
     from strnet.evaluation.policy_agent import agent_label
 
     assert agent_label("runs/a", NavigationConfig()) == "a, learned localisation"
-    label = agent_label("runs/a", NavigationConfig(close_threshold=float("inf"), arrival_threshold=3.0, radius=2, lookahead=1))
-    assert label == "a, learned localisation, radius 2, close threshold inf, arrival below distance 3, subgoal 1 node(s) further"
+    label = agent_label("runs/a", NavigationConfig(close_threshold=float("inf"), arrival_threshold=3.0, radius=2, lookahead=1,
+                                                   waypoint_index=4))
+    assert label == ("a, learned localisation, radius 2, close threshold inf, arrival below distance 3, subgoal 1 node(s) further, "
+                     "waypoint 4 followed")
 
 
 @pytest.mark.slow
@@ -190,10 +209,11 @@ def test_bench_cli_passes_the_navigation_options(tmp_path):
     out = tmp_path / "bench"
     rc = main(["bench", "--policy", str(checkpoint), "--task", "basic", "--env", "outdoor", "--episodes", "1", "--out", str(out),
                "--image-size", "32", "32", "--num-samples", "2", "--plots", "0", "--close-threshold", "inf",
-               "--arrival-threshold", "2.5", "--lookahead", "1", "--no-progress"])
+               "--arrival-threshold", "2.5", "--lookahead", "1", "--waypoint-index", "5", "--no-progress"])
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["title"].endswith("learned localisation, close threshold inf, arrival below distance 2.5, subgoal 1 node(s) further")
+    assert summary["title"].endswith("learned localisation, close threshold inf, arrival below distance 2.5, subgoal 1 node(s) "
+                                     "further, waypoint 5 followed")
     assert len((out / "episodes.jsonl").read_text().splitlines()) == 1
 
 

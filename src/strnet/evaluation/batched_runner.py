@@ -424,12 +424,18 @@ def build_agents(spec: str, count: int, arch: str | None = None, device: str = "
     CallBatcher.
     """
     from strnet.evaluation.agents import AGENTS
-    from strnet.evaluation.policy_agent import NavigationConfig, PolicyAgent, agent_label, refuse_policy_options
+    from strnet.evaluation.policy_agent import (
+        NavigationConfig,
+        PolicyAgent,
+        agent_label,
+        build_reference_agent,
+        reference_agent_label,
+    )
 
     navigation = navigation or NavigationConfig()
     if policy is None and spec in AGENTS:
-        refuse_policy_options(spec, navigation)
-        return [AGENTS.build(spec) for _ in range(count)], spec, None
+        agents = [build_reference_agent(spec, navigation) for _ in range(count)]
+        return agents, reference_agent_label(spec, navigation), None
     from strnet.deploy.backend import TorchBackend
 
     if policy is None:

@@ -17,7 +17,8 @@ from strnet.evaluation.policy_agent import (
     NavigationConfig,
     PolicyAgent,
     agent_label,
-    refuse_policy_options,
+    build_reference_agent,
+    reference_agent_label,
 )
 from strnet.evaluation.tasks import MAP_SOURCES, NODE_SPACING_M
 
@@ -51,6 +52,9 @@ def register(subparsers) -> None:
     p.add_argument("--lookahead", type=int, default=0,
                    help="policy agents: the subgoal this many nodes beyond the reference's choice (clipped to the window; "
                         "0: the reference's subgoal)")
+    p.add_argument("--waypoint-index", type=int, default=NavigationConfig.waypoint_index,
+                   help="policy agents and the 'labels' agent: the waypoint of the predicted trajectory that the PD rule "
+                        "follows (the reference's --waypoint)")
     p.add_argument("--node-spacing", type=float, default=None,
                    help=f"metres between topological-map nodes along each route (default: the tasks', {NODE_SPACING_M:g} m)")
     p.add_argument("--map-source", choices=MAP_SOURCES, default=None,
@@ -95,8 +99,7 @@ def build_agent(spec: str, arch: str | None, device: str, navigation: Navigation
 
     navigation = navigation or NavigationConfig()
     if spec in AGENTS:
-        refuse_policy_options(spec, navigation)
-        return AGENTS.build(spec), spec
+        return build_reference_agent(spec, navigation), reference_agent_label(spec, navigation)
 
     policy = policy if policy is not None else load_navigation_policy(spec, arch, device)
     return PolicyAgent(policy, navigation, device=device), agent_label(spec, navigation)
@@ -132,7 +135,7 @@ def run(args) -> int:
     policy = None if args.policy in AGENTS else load_navigation_policy(args.policy, args.arch, args.device)
     navigation = NavigationConfig(num_samples=args.num_samples, localisation=args.localisation, sample_choice=args.sample_choice,
                                   radius=args.radius, close_threshold=args.close_threshold, arrival_threshold=args.arrival_threshold,
-                                  lookahead=args.lookahead)
+                                  lookahead=args.lookahead, waypoint_index=args.waypoint_index)
     if args.batch_episodes > 1:
         from strnet.evaluation.batched_runner import build_agents, run_tasks_batched
 

@@ -60,7 +60,12 @@ class NavigationConfig(NavigatorConfig):
 
 
 def refuse_policy_options(spec: str, navigation: NavigationConfig) -> None:
-    """Raise for options that only a learned policy has, asked of the reference agent `spec`."""
+    """Raise for options that only a learned policy has, asked of the reference agent `spec` (the
+    followed waypoint also applies to the `labels` agent, which follows the expert's labels as a policy's
+    samples are followed)."""
+    if spec != "labels" and navigation.waypoint_index != NavigationConfig.waypoint_index:
+        raise ValueError(f"--waypoint-index applies to a learned policy or the 'labels' agent; the {spec!r} agent "
+                         "follows no predicted waypoints")
     localisation, sample_choice = navigation.localisation, navigation.sample_choice
     if localisation != "learned":
         raise ValueError(f"--localisation {localisation} applies to a learned policy; the {spec!r} agent does not use "
@@ -86,7 +91,27 @@ def agent_label(spec: str, navigation: NavigationConfig) -> str:
         label += f", arrival below distance {navigation.arrival_threshold:g}"
     if navigation.lookahead:
         label += f", subgoal {navigation.lookahead} node(s) further"
+    if navigation.waypoint_index != NavigationConfig.waypoint_index:
+        label += f", waypoint {navigation.waypoint_index} followed"
     return label
+
+
+def build_reference_agent(spec: str, navigation: NavigationConfig):
+    """The registered agent `spec` ("expert", "random", "labels") after refusing the options it does not use;
+    the `labels` agent follows `navigation.waypoint_index`."""
+    from strnet.evaluation.agents import AGENTS
+
+    refuse_policy_options(spec, navigation)
+    if spec == "labels":
+        return AGENTS.build(spec, waypoint_index=navigation.waypoint_index)
+    return AGENTS.build(spec)
+
+
+def reference_agent_label(spec: str, navigation: NavigationConfig) -> str:
+    """The report's name of a registered agent: its name, and the followed waypoint where not the reference's."""
+    if navigation.waypoint_index != NavigationConfig.waypoint_index:
+        return f"{spec}, waypoint {navigation.waypoint_index} followed"
+    return spec
 
 
 class PolicyAgent(Agent):
