@@ -23,11 +23,13 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
 
-def localise_beside_the_expert(policy, env: str, episodes: int, image_size: tuple[int, int], radius: int) -> list[dict]:
+def localise_beside_the_expert(policy, env: str, episodes: int, image_size: tuple[int, int], radius: int) -> Iterator[dict]:
+    """One record per episode, yielded as the episode ends."""
     from strnet.deploy.backend import TorchBackend
     from strnet.deploy.navigator import Navigator, NavigatorConfig
     from strnet.deploy.topomap import Topomap
@@ -40,7 +42,6 @@ def localise_beside_the_expert(policy, env: str, episodes: int, image_size: tupl
     backend = TorchBackend(policy)
     sim = NavSim(SimConfig(image_size=image_size), render=True)
     task = build_task("basic", env)
-    records = []
     for index in range(episodes):
         episode = make_episode(task, index, sim.config)
         loop = EpisodeLoop(sim, episode, privileged=True)
@@ -64,10 +65,9 @@ def localise_beside_the_expert(policy, env: str, episodes: int, image_size: tupl
             v, w = expert.act(observation)
             observation = loop.advance(v, w, expert.done)
         trace = closed_loop_trace(np.stack(loop.trajectory), episode.nodes, closest, radius)
-        records.append({"env": env, "episode": index, "seed": episode.seed, "steps": loop.steps, "success": loop.success,
-                        "decisions": decisions, "top1_at_true": hits / decisions if decisions else float("nan"),
-                        **{key: trace[key] for key in ("closest_at_true", "closest_ahead", "facing_away")}})
-    return records
+        yield {"env": env, "episode": index, "seed": episode.seed, "steps": loop.steps, "success": loop.success,
+               "decisions": decisions, "top1_at_true": hits / decisions if decisions else float("nan"),
+               **{key: trace[key] for key in ("closest_at_true", "closest_ahead", "facing_away")}}
 
 
 def main() -> None:
@@ -90,9 +90,11 @@ def main() -> None:
     summary = {}
     with open(args.out / "episodes.jsonl", "w") as f:
         for env in args.env:
-            records = localise_beside_the_expert(policy, env, args.episodes, tuple(args.image_size), args.radius)
-            for record in records:
+            records = []
+            for record in localise_beside_the_expert(policy, env, args.episodes, tuple(args.image_size), args.radius):
+                records.append(record)
                 f.write(json.dumps(record) + "\n")
+                f.flush()  # an interrupted run keeps its finished episodes
             weights = np.array([r["decisions"] for r in records], dtype=float)
             summary[env] = {key: float(np.average([r[key] for r in records], weights=weights))
                             for key in ("top1_at_true", "closest_at_true", "closest_ahead", "facing_away")}
