@@ -81,7 +81,8 @@ def test_dagger_trajectories_are_the_policy_history_then_the_expert(tmp_path, ca
     for i, env in enumerate(("indoor", "outdoor")):
         seed = 500_000 + i
         episode = episode_in_scene(build_task("basic", env), i, seed, sim.config)
-        frames, poses, drive = policy_drive(sim, agent, episode, 20)
+        drive = policy_drive(sim, agent, episode, 20)
+        frames, poses = drive.frames, drive.poses
         expected = takeover_steps(len(frames) - 1, 8, context)
         prefix = f"{env}_{seed:06d}_t"
         found = sorted(int(n[len(prefix):]) for n in names if n.startswith(prefix))
@@ -129,7 +130,8 @@ def test_node_pairs_are_the_drive_against_its_map(tmp_path, capsys):
     sim = NavSim(SimConfig(image_size=(32, 32)), render=True)
     agent = build_agent(str(checkpoint), None, "cpu", NavigationConfig(num_samples=2, radius=2))[0]
     episode = episode_in_scene(build_task("basic", "indoor"), 0, 500_000, sim.config)
-    frames, poses, _ = policy_drive(sim, agent, episode, 12)
+    drive = policy_drive(sim, agent, episode, 12)
+    poses = drive.poses
     root = out / "strnet_dagger_pairs"
     with open(root / "indoor_500000_drive" / "traj_data.pkl", "rb") as f:
         np.testing.assert_allclose(pickle.load(f)["position"], poses[:, :2], atol=1e-9)
@@ -137,6 +139,8 @@ def test_node_pairs_are_the_drive_against_its_map(tmp_path, capsys):
         np.testing.assert_allclose(pickle.load(f)["position"], episode.nodes[:, :2], atol=1e-9)
     node_image = np.asarray(Image.open(root / "indoor_500000_map" / "1.jpg"), dtype=float)
     assert np.abs(node_image - sim.observe(episode.nodes[1]).astype(float)).mean() < 4
+    assert len(drive.node_images) == len(episode.nodes)  # the images the agent navigated by, not rendered again
+    np.testing.assert_array_equal(drive.node_images[1], sim.observe(episode.nodes[1]))
     with open(root / "indoor_500000_drive" / NODE_PAIRS_FILE, "rb") as f:
         pairs = pickle.load(f)
     expected = node_pairs_of_drive(poses, episode.nodes, radius=2, first=3)

@@ -93,9 +93,20 @@ def takeover_steps(policy_steps: int, every: int, context: int) -> list[int]:
     return sorted(range(policy_steps, context - 1, -every)) if policy_steps >= context else []
 
 
-def policy_drive(sim, agent, episode, max_steps: int) -> tuple[list[np.ndarray], np.ndarray, dict]:
+@dataclass
+class PolicyDrive:
+    """A policy's drive of an episode: its frames, (N, 3) poses, summary (steps, outcome, collisions) and
+    the map's node images as the episode rendered them for the agent."""
+
+    frames: list[np.ndarray]
+    poses: np.ndarray
+    summary: dict
+    node_images: list[np.ndarray]
+
+
+def policy_drive(sim, agent, episode, max_steps: int) -> PolicyDrive:
     """The policy's drive of `episode` (as `strnet bench` runs it, except that the agent's arrival does
-    not end it): frames, (N, 3) poses and the drive's summary (steps, outcome)."""
+    not end it)."""
     from strnet.evaluation.runner import EpisodeLoop
 
     loop = EpisodeLoop(sim, episode, agent.privileged)
@@ -108,7 +119,8 @@ def policy_drive(sim, agent, episode, max_steps: int) -> tuple[list[np.ndarray],
         frames.append(loop.obs)
         poses.append(sim.pose.copy())
     outcome = "success" if loop.success else "stuck" if loop.stuck else "timeout"
-    return frames, np.stack(poses), {"steps": loop.steps, "outcome": outcome, "collisions": int(loop.measures["collisions"].value())}
+    summary = {"steps": loop.steps, "outcome": outcome, "collisions": int(loop.measures["collisions"].value())}
+    return PolicyDrive(frames, np.stack(poses), summary, list(info.node_images))
 
 
 _AGENT = None  # one policy per worker process, loaded on its first scene
@@ -154,19 +166,19 @@ def node_pairs_of_drive(poses: np.ndarray, node_positions: np.ndarray, radius: i
     return np.concatenate(frames), np.concatenate(nodes), np.concatenate(metres)
 
 
-def _write_node_pairs(sim, config: DaggerConfig, episode, scene: str, frames: list, poses: np.ndarray) -> list[dict]:
+def _write_node_pairs(config: DaggerConfig, episode, scene: str, drive: PolicyDrive) -> list[dict]:
     """The drive, its map and their pairs into OUT/NAME_pairs; -> their trajectory summaries."""
     from strnet.data.node_pairs import write_node_pairs
     from strnet.sim.datagen import write_sim_trajectory
 
     root = Path(config.out) / f"{config.name}_pairs"
-    drive, node_map = f"{scene}_drive", f"{scene}_map"
-    write_sim_trajectory(root, node_map, [sim.observe(pose) for pose in episode.nodes], np.asarray(episode.nodes, dtype=float))
-    write_sim_trajectory(root, drive, frames, poses)
-    frame, node, metres = node_pairs_of_drive(poses, episode.nodes, config.radius, config.context)
-    write_node_pairs(root / drive, node_map, frame, node, metres)
-    return [{"traj": name, "scene": scene, "frames": n, "pairs": p}
-            for name, n, p in ((drive, len(frames), len(frame)), (node_map, len(episode.nodes), 0))]
+    name, node_map = f"{scene}_drive", f"{scene}_map"
+    write_sim_trajectory(root, node_map, drive.node_images, np.asarray(episode.nodes, dtype=float))
+    write_sim_trajectory(root, name, drive.frames, drive.poses)
+    frame, node, metres = node_pairs_of_drive(drive.poses, episode.nodes, config.radius, config.context)
+    write_node_pairs(root / name, node_map, frame, node, metres)
+    return [{"traj": traj, "scene": scene, "frames": n, "pairs": p}
+            for traj, n, p in ((name, len(drive.frames), len(frame)), (node_map, len(episode.nodes), 0))]
 
 
 def _run_scenes(config: DaggerConfig, scene_indices: list[int]) -> tuple[list[dict], list[dict], list[dict]]:
@@ -188,10 +200,11 @@ def _run_scenes(config: DaggerConfig, scene_indices: list[int]) -> tuple[list[di
         episode = episode_in_scene(build_task("basic", env), i, seed, sim.config)
         if episode is None:
             continue
-        frames, poses, drive = policy_drive(sim, agent, episode, config.max_policy_steps)
-        drives.append({**drive, "scene": f"{env}_{seed:06d}"})
+        drive = policy_drive(sim, agent, episode, config.max_policy_steps)
+        frames, poses = drive.frames, drive.poses
+        drives.append({**drive.summary, "scene": f"{env}_{seed:06d}"})
         if config.node_pairs:
-            pair_trajectories += _write_node_pairs(sim, config, episode, f"{env}_{seed:06d}", frames, poses)
+            pair_trajectories += _write_node_pairs(config, episode, f"{env}_{seed:06d}", drive)
         rng = np.random.default_rng([seed, 11])
         for t in takeover_steps(len(frames) - 1, config.takeover_every, config.context):
             cell = episode.grid.nearest_free(poses[t, :2])
