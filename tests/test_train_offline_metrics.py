@@ -28,6 +28,25 @@ def test_endpoint_r2_separates_a_conditional_policy_from_a_constant_one():
     assert _r2(exact * 0.5 + mean * 0.5, labels) == pytest.approx(0.75, abs=1e-6)
 
 
+def test_turn_direction_counts_the_samples_on_the_turning_labels_side():
+    """Labels turning left (bearing 45 deg), right (-45) and straight (2 deg, not counted); of each turning
+    label's 4 samples 3 (left) and 1 (right) put waypoint 2 on its side."""
+    steps = torch.arange(1, 9, dtype=torch.float32)[:, None]
+    left, right = steps * torch.tensor([1.0, 1.0]), steps * torch.tensor([1.0, -1.0])
+    straight = steps * torch.tensor([1.0, 0.03])
+    labels = torch.stack([left, right, straight])
+    pred = labels[:, None].repeat(1, 4, 1, 1)
+    pred[0, 3, :, 1] *= -1  # one of the left turn's samples turns right
+    pred[1, :3, :, 1] *= -1  # three of the right turn's samples turn left
+    pred[2, :, :, 1] = -1.0  # the straight label's samples all veer right: not counted
+    sums = _Sums()
+    _trajectory_metrics(sums, "gc", pred, labels, torch.ones(3))
+    assert _endpoint_r2(sums.means())["gc_turn_direction"] == pytest.approx((0.75 + 0.25) / 2)
+    sums = _Sums()
+    _trajectory_metrics(sums, "gc", pred[2:], labels[2:], torch.ones(1))
+    assert math.isnan(sums.means()["gc_turn_direction"])  # no label turns
+
+
 def test_endpoint_r2_is_nan_without_label_variance():
     labels = torch.ones(4, 8, 2)
     assert math.isnan(_r2(labels[:, None].repeat(1, 2, 1, 1), labels))

@@ -16,6 +16,11 @@ For the diffusion policies (STRNet, NoMaD), per test sample:
   sampled end points explains, 1 - E|mean end - label end|^2 / Var(label end). 0 means the policy
   predicts the same trajectory whatever it sees (cosines near 1 and a small MSE can hide that: most
   trajectories point forward); 1 means it predicts each label.
+* `gc_turn_direction`, `uc_turn_direction`: over the samples whose label turns by more than
+  `TURN_MIN_DEG` (the bearing of its last waypoint), the share of sampled trajectories whose waypoint
+  `FOLLOWED_WAYPOINT` (the one the deployment's PD rule follows) lies on the label's side: whether the
+  policy turns the right way where the route turns (0.5 for a policy that turns at random, nan when
+  no label turns);
 * `cond_endpoint_r2` (also for NaviBridger): the same share for a ridge regression from the
   goal-conditioned condition vector to the label end point, fitted on half of the test trajectories
   and scored on the other half, and the other way round (the penalty is chosen by the same split
@@ -65,9 +70,13 @@ TABLE_METRICS = (
     "noise_loss_goal", "noise_loss_nogoal", "noise_loss_random", "bridge_loss_goal", "bridge_loss_nogoal", "bridge_loss_random",
     "denoise_mse_goal", "dist_mse", "gc_action_mse", "uc_action_mse",
     "gc_waypoint_cos", "uc_waypoint_cos", "gc_trajectory_cos", "uc_trajectory_cos", "gc_endpoint_r2", "uc_endpoint_r2",
-    "cond_endpoint_r2", "action_loss", "gc_angle_cos",
+    "gc_turn_direction", "uc_turn_direction", "cond_endpoint_r2", "action_loss", "gc_angle_cos",
     "samples",
 )
+# `*_turn_direction`: labels turning by more than this (degrees, bearing of the last waypoint) count, and the
+# waypoint judged is the one the deployment follows (`NavigatorConfig.waypoint_index`, the reference's 2).
+TURN_MIN_DEG = 10.0
+FOLLOWED_WAYPOINT = 2
 INTEGER_METRICS = ("samples", "loc_frames", "loc_pairs", "loc_every", "loc_radius")
 # Ridge penalties (on standardised features) the condition probe chooses from, by cross-validation
 # within the half it fits on.
@@ -168,6 +177,11 @@ def _trajectory_metrics(sums: _Sums, prefix: str, pred: torch.Tensor, label: tor
     sums.add(f"_{prefix}_label_end_sq", (label_end ** 2).sum(dim=-1), mask)
     for axis in range(label_end.shape[-1]):
         sums.add(f"_{prefix}_label_end_{axis}", label_end[:, axis], mask)
+    turn = torch.atan2(label_end[:, 1], label_end[:, 0])
+    turning = (turn.abs() > math.radians(TURN_MIN_DEG)).float()
+    followed = pred[:, :, min(FOLLOWED_WAYPOINT, pred.shape[2] - 1), 1]  # its lateral offset; its side is the bearing's sign
+    same_side = (torch.sign(followed) == torch.sign(turn)[:, None]).float().mean(dim=1)
+    sums.add(f"{prefix}_turn_direction", same_side, mask * turning)
 
 
 def _endpoint_r2(means: dict[str, float]) -> dict[str, float]:
