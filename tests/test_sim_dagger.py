@@ -119,9 +119,10 @@ def test_node_pairs_are_the_drive_against_its_map(tmp_path, capsys):
     out = tmp_path / "data"
     assert main(["sim", "dagger", "--policy", str(checkpoint), "--out", str(out), "--scenes", "1", "--image-size", "32", "32",
                  "--num-samples", "2", "--max-policy-steps", "12", "--takeover-every", "100", "--radius", "2",
-                 "--node-pairs", "--no-progress"]) == 0
+                 "--node-pairs", "--turn-speed", "0.1", "--no-progress"]) == 0
     assert "node pairs (2 drive and map trajectories)" in capsys.readouterr().out
     manifest = yaml.safe_load((out / "strnet_dagger" / "sim_dataset.yaml").read_text())
+    assert manifest["pursuit"]["turn_speed"] == 0.1  # the expert taking over keeps moving while it turns
     data_config = yaml.safe_load((out / "data_config.yaml").read_text())
     assert data_config["strnet_dagger_pairs"] == data_config["strnet_dagger"]
     names = (out / "splits" / "strnet_dagger_pairs" / "train" / "traj_names.txt").read_text().split()

@@ -135,3 +135,31 @@ def test_split_excursions_keeps_every_label_on_the_expert(tmp_path):
     assert manifest["split_excursions"] is True and manifest["outcomes"]["excursion"] >= 1
     kept_manifest = yaml.safe_load((tmp_path / "kept" / "strnet_sim" / "sim_dataset.yaml").read_text())
     assert manifest["excursions"] == kept_manifest["excursions"]  # the same drives, each excursion counted once
+
+
+def test_turn_speed_makes_a_turn_towards_a_point_beside_the_robot_an_arc_its_waypoints_show():
+    """Beyond `turn_in_place` the expert turns on the spot by default (its positions, hence position-only
+    labels, do not move); with `turn_speed` it keeps that forward speed (at most max_v) and the next
+    positions lie on the turn's side."""
+    from strnet.sim.expert import PursuitConfig, pursuit_command
+    from strnet.sim.robot import integrate_unicycle
+
+    robot, pose, left = SIMULATED_ROBOT, np.zeros(3), np.array([0.0, 1.0])  # the target 90 deg to the left
+    assert pursuit_command(pose, left, 5.0, robot, PursuitConfig()) == (0.0, robot.max_w)
+    v, w = pursuit_command(pose, left, 5.0, robot, PursuitConfig(turn_speed=0.1))
+    assert (v, w) == (0.1, robot.max_w)
+    assert pursuit_command(pose, -left, 5.0, robot, PursuitConfig(turn_speed=0.1)) == (0.1, -robot.max_w)
+    assert pursuit_command(pose, left, 5.0, robot, PursuitConfig(turn_speed=9.0))[0] == robot.max_v
+    for _ in range(3):  # waypoint 2 of a label: the position three frames on
+        pose = integrate_unicycle(pose, v, w, robot.dt)
+    assert pose[0] > 0.05 and pose[1] > 0.02  # ahead and to the left
+    with pytest.raises(ValueError, match="turn_speed=-0.1 must be a speed >= 0"):
+        PursuitConfig(turn_speed=-0.1)
+
+
+def test_generate_records_the_experts_turn_speed(tmp_path):
+    out = tmp_path / "data"
+    assert main(["sim", "generate", "--out", str(out), "--scenes", "1", "--trajs-per-scene", "1", "--min-length", "3",
+                 "--max-length", "5", "--image-size", "32", "32", "--turn-speed", "0.1", "--no-progress"]) == 0
+    manifest = yaml.safe_load((out / "strnet_sim" / "sim_dataset.yaml").read_text())
+    assert manifest["pursuit"]["turn_speed"] == 0.1 and manifest["pursuit"]["turn_in_place"] == 1.0

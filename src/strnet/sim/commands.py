@@ -31,6 +31,7 @@ def register(subparsers) -> None:
     g.add_argument("--test-fraction", type=float, default=0.1)
     g.add_argument("--v-noise", type=float, default=0.05, help="std of added forward speed noise (m/s)")
     g.add_argument("--w-noise", type=float, default=0.15, help="std of added turn rate noise (rad/s)")
+    g.add_argument("--turn-speed", type=float, default=0.0, help="forward speed (m/s) the expert keeps while it turns towards a path more than 1 rad to the side (0: on the spot, where position-only waypoint labels do not show the turn's direction)")
     g.add_argument("--excursion-prob", type=float, default=0.02, help="per-step chance of a deliberate excursion")
     g.add_argument("--split-excursions", action="store_true",
                    help="cut drives at each excursion so that no label contains one; recoveries become trajectories")
@@ -69,6 +70,7 @@ def register(subparsers) -> None:
     d.add_argument("--test-fraction", type=float, default=0.0)
     d.add_argument("--v-noise", type=float, default=0.05, help="std of the expert's added forward speed noise (m/s)")
     d.add_argument("--w-noise", type=float, default=0.15, help="std of the expert's added turn rate noise (rad/s)")
+    d.add_argument("--turn-speed", type=float, default=0.0, help="forward speed (m/s) the expert taking over keeps while it turns towards a path more than 1 rad to the side (0: on the spot, where position-only waypoint labels do not show the turn's direction)")
     d.add_argument("--workers", type=int, default=1, help="processes (one renderer and one policy each)")
     d.add_argument("--node-pairs", action="store_true",
                    help="also write NAME_pairs: each drive's frames against its map's nodes, labelled by distance, for the "
@@ -94,7 +96,7 @@ def run_generate(args) -> int:
     # A second run into the same dataset would mix two datasets' trajectories: refuse before rendering.
     refuse_existing(args.out / args.name, args.overwrite, "pass --overwrite to replace its trajectories")
     from strnet.sim.datagen import GenerateConfig, generate_dataset
-    from strnet.sim.expert import NoiseConfig
+    from strnet.sim.expert import NoiseConfig, PursuitConfig
 
     config = GenerateConfig(
         out=str(args.out), scenes=args.scenes, name=args.name, families=tuple(args.families), seed_start=args.seed_start,
@@ -102,6 +104,7 @@ def run_generate(args) -> int:
         image_size=tuple(args.image_size), test_fraction=args.test_fraction,
         noise=NoiseConfig(v_std=args.v_noise, w_std=args.w_noise, excursion_prob=args.excursion_prob), workers=args.workers,
         split_excursions=args.split_excursions, recovery_context=args.recovery_context,
+        pursuit=PursuitConfig(turn_speed=args.turn_speed),
     )
     summary = generate_dataset(config, progress=not args.no_progress)
     print(f"wrote {summary['trajectories']} trajectories ({summary['frames']} frames; train {summary['train']}, "
@@ -117,7 +120,7 @@ def run_dagger(args) -> int:
     if args.node_pairs:
         refuse_existing(args.out / f"{args.name}_pairs", args.overwrite, "pass --overwrite to replace its trajectories")
     from strnet.sim.dagger import DaggerConfig, collect_dagger
-    from strnet.sim.expert import NoiseConfig
+    from strnet.sim.expert import NoiseConfig, PursuitConfig
 
     config = DaggerConfig(
         policy=str(args.policy), out=str(args.out), scenes=args.scenes, name=args.name, families=tuple(args.families),
@@ -126,7 +129,7 @@ def run_dagger(args) -> int:
         takeover_every=args.takeover_every, context=args.context,
         max_policy_steps=args.max_policy_steps, test_fraction=args.test_fraction,
         noise=NoiseConfig(v_std=args.v_noise, w_std=args.w_noise), workers=args.workers,
-        node_pairs=args.node_pairs,
+        node_pairs=args.node_pairs, pursuit=PursuitConfig(turn_speed=args.turn_speed),
     )
     summary = collect_dagger(config, progress=not args.no_progress)
     print(f"wrote {summary['trajectories']} trajectories ({summary['frames']} frames; train {summary['train']}, "

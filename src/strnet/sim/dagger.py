@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from strnet.deploy.navigator import NavigatorConfig
-from strnet.sim.expert import NoiseConfig
+from strnet.sim.expert import NoiseConfig, PursuitConfig
 from strnet.sim.seeds import check_data_seed
 
 
@@ -58,6 +58,7 @@ class DaggerConfig:
     min_frames: int = 12
     workers: int = 1
     node_pairs: bool = False
+    pursuit: PursuitConfig = field(default_factory=PursuitConfig)
 
     def __post_init__(self) -> None:
         from strnet.evaluation.policy_agent import LOCALISATION_MODES
@@ -209,7 +210,7 @@ def _run_scenes(config: DaggerConfig, scene_indices: list[int]) -> tuple[list[di
         for t in takeover_steps(len(frames) - 1, config.takeover_every, config.context):
             cell = episode.grid.nearest_free(poses[t, :2])
             remaining = episode.shortest_path if cell is None else float(episode.field.distance[cell])
-            driver = ExpertDriver(episode.field, robot, config.noise, rng=rng)
+            driver = ExpertDriver(episode.field, robot, config.noise, pursuit=config.pursuit, rng=rng)
             max_steps = int(4 * max(remaining, 1.0) / robot.max_v * robot.frame_rate) + 40
             expert_frames, expert_poses, _, outcome = drive_expert(sim, driver, episode.goal, max_steps, sim.reset(poses[t]))
             traj_frames = frames[t - config.context : t] + expert_frames

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from strnet.outputs import replace_dir
-from strnet.sim.expert import NoiseConfig
+from strnet.sim.expert import NoiseConfig, PursuitConfig
 from strnet.sim.seeds import check_data_seed
 
 
@@ -58,6 +58,7 @@ class GenerateConfig:
     workers: int = 1
     split_excursions: bool = False
     recovery_context: int = 3
+    pursuit: PursuitConfig = field(default_factory=PursuitConfig)
 
     def __post_init__(self) -> None:
         from strnet.sim.scenes import SCENE_FAMILIES
@@ -133,7 +134,7 @@ def _run_scenes(config: GenerateConfig, scene_indices: list[int]) -> list[dict]:
                 route = sample_route_from(sim.grid, rng, start, config.min_length, config.max_length)
             if route is None:
                 continue
-            driver = ExpertDriver(route.field, robot, config.noise, rng=rng)
+            driver = ExpertDriver(route.field, robot, config.noise, pursuit=config.pursuit, rng=rng)
             max_steps = int(4 * route.length / robot.max_v * robot.frame_rate) + 40
             frames, poses, excursion, outcome = drive_expert(sim, driver, route.goal, max_steps, sim.reset(route.start))
             segments = (excursion_free_segments(np.array(excursion), config.recovery_context)
@@ -247,7 +248,7 @@ def write_dataset_index(out: Path, name: str, results: list[dict], test_fraction
 
 def write_manifest(out: Path, config, summary: dict) -> dict:
     """Add what every simulator dataset records (scene families and seeds, image size, robot, expert
-    noise; from a `GenerateConfig` or `DaggerConfig`) to `summary`, write it as OUT/NAME/sim_dataset.yaml
+    noise and pursuit settings; from a `GenerateConfig` or `DaggerConfig`) to `summary`, write it as OUT/NAME/sim_dataset.yaml
     and return it."""
     import yaml
 
@@ -255,7 +256,8 @@ def write_manifest(out: Path, config, summary: dict) -> dict:
 
     summary = {**summary, "families": list(config.families),
                "scene_seeds": [config.seed_start, config.seed_start + config.scenes - 1],
-               "image_size": list(config.image_size), "robot": asdict(SimConfig().robot), "noise": asdict(config.noise)}
+               "image_size": list(config.image_size), "robot": asdict(SimConfig().robot), "noise": asdict(config.noise),
+               "pursuit": asdict(config.pursuit)}
     (out / config.name / "sim_dataset.yaml").write_text(yaml.safe_dump(summary, sort_keys=False))
     return summary
 

@@ -20,15 +20,21 @@ from strnet.sim.robot import RobotConfig, integrate_unicycle
 
 @dataclass(frozen=True)
 class PursuitConfig:
-    """Look-ahead (m), bearing beyond which to turn in place (rad), slow-down radius near the goal (m)."""
+    """Look-ahead (m), bearing beyond which to turn in place (rad), slow-down radius near the goal (m), and
+    the forward speed (m/s, at most the robot's max_v) kept during such a turn: 0 turns on the spot, so
+    the positions do not move and position-only waypoint labels do not show which way the robot turns;
+    a small speed makes the turn a tight arc whose waypoints do (docs/design.md, "Data and labels")."""
 
     lookahead: float = 0.6
     turn_in_place: float = 1.0
     goal_slowdown: float = 0.8
+    turn_speed: float = 0.0
 
     def __post_init__(self) -> None:
         if self.lookahead <= 0 or not 0 < self.turn_in_place <= np.pi or self.goal_slowdown < 0:
             raise ValueError(f"invalid pure-pursuit config {self}")
+        if not self.turn_speed >= 0:
+            raise ValueError(f"PursuitConfig: turn_speed={self.turn_speed!r} must be a speed >= 0 (m/s; 0 turns on the spot)")
 
 
 def lookahead_point(path: np.ndarray, position: np.ndarray, lookahead: float, start_index: int = 0) -> tuple[np.ndarray, int]:
@@ -65,7 +71,7 @@ def pursuit_command(pose: np.ndarray, target: np.ndarray, goal_distance: float, 
         return 0.0, 0.0
     alpha = float(np.arctan2(local[1], local[0]))
     if abs(alpha) > config.turn_in_place:
-        return 0.0, float(np.sign(alpha) * robot.max_w)
+        return min(config.turn_speed, robot.max_v), float(np.sign(alpha) * robot.max_w)
     v = robot.max_v * (1.0 - 0.5 * abs(alpha) / config.turn_in_place)
     if config.goal_slowdown > 0:
         v *= float(np.clip(goal_distance / config.goal_slowdown, 0.3, 1.0))
