@@ -15,7 +15,7 @@ wall time; OUT/logs holds their output. The last run folder is the policy to ben
 
     .venv/bin/python benchmarks/one_hour_dagger.py --data data --out runs/hour_dagger \
         [--config cpu_strnet.yaml] [--minutes 30 15 15] [--steps 5600 2800 2800] [--lr 4e-4 2e-4 2e-4] \
-        [--scenes 200] [--seed-start 600000] [--workers 2] [--node-pairs] [--set KEY=VALUE ...]
+        [--scenes 200] [--seed-start 600000] [--workers 2] [--turn-speed 0] [--node-pairs] [--set KEY=VALUE ...]
     .venv/bin/strnet bench --policy runs/hour_dagger/train_2 --task basic --image-size 32 32 --out bench/hour_dagger
 
 --data is the folder of `strnet sim generate` (the README's 3,000-scene command). --node-pairs adds each
@@ -77,6 +77,8 @@ def main() -> None:
     parser.add_argument("--image-size", type=int, nargs=2, default=[32, 32])
     parser.add_argument("--workers", type=int, default=2, help="collection processes")
     parser.add_argument("--close-threshold", default="inf", help="the collection drives' close threshold")
+    parser.add_argument("--turn-speed", default="0", help="the take-overs' expert: forward speed (m/s) kept while it "
+                        "turns beyond turn_in_place (sim dagger --turn-speed; 0: on the spot)")
     parser.add_argument("--node-pairs", action="store_true",
                         help="each round also collects its drives' node pairs (sim dagger --node-pairs) for the fine-tunes")
     parser.add_argument("--set", dest="overrides", nargs="*", default=[], metavar="KEY=VALUE",
@@ -111,7 +113,7 @@ def main() -> None:
                     "--out", str(folder), "--name", f"strnet_dagger{stage}", "--scenes", str(args.scenes),
                     "--seed-start", str(args.seed_start + (stage - 1) * args.scenes),
                     "--image-size", *map(str, args.image_size), "--close-threshold", args.close_threshold,
-                    "--workers", str(args.workers), "--no-progress", "--overwrite",
+                    "--workers", str(args.workers), "--turn-speed", args.turn_speed, "--no-progress", "--overwrite",
                     *(["--node-pairs"] if args.node_pairs else [])], out, env)
                 record(round_name, seconds, kind="collection")
             data += dataset_overrides(f"strnet_dagger{stage}", folder, spacing, with_test=False)
