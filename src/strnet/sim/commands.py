@@ -7,6 +7,10 @@ import argparse
 from pathlib import Path
 
 
+TURN_SPEED_HELP = ("forward speed (m/s) {who} keeps while it turns towards a path more than 1 rad to the side "
+                   "(0: on the spot, where position-only waypoint labels do not show the turn's direction)")
+
+
 def register(subparsers) -> None:
     from strnet.deploy.navigator import NavigatorConfig
     from strnet.evaluation.policy_agent import LOCALISATION_MODES
@@ -31,7 +35,7 @@ def register(subparsers) -> None:
     g.add_argument("--test-fraction", type=float, default=0.1)
     g.add_argument("--v-noise", type=float, default=0.05, help="std of added forward speed noise (m/s)")
     g.add_argument("--w-noise", type=float, default=0.15, help="std of added turn rate noise (rad/s)")
-    g.add_argument("--turn-speed", type=float, default=0.0, help="forward speed (m/s) the expert keeps while it turns towards a path more than 1 rad to the side (0: on the spot, where position-only waypoint labels do not show the turn's direction)")
+    g.add_argument("--turn-speed", type=float, default=0.0, help=TURN_SPEED_HELP.format(who="the expert"))
     g.add_argument("--excursion-prob", type=float, default=0.02, help="per-step chance of a deliberate excursion")
     g.add_argument("--split-excursions", action="store_true",
                    help="cut drives at each excursion so that no label contains one; recoveries become trajectories")
@@ -70,7 +74,7 @@ def register(subparsers) -> None:
     d.add_argument("--test-fraction", type=float, default=0.0)
     d.add_argument("--v-noise", type=float, default=0.05, help="std of the expert's added forward speed noise (m/s)")
     d.add_argument("--w-noise", type=float, default=0.15, help="std of the expert's added turn rate noise (rad/s)")
-    d.add_argument("--turn-speed", type=float, default=0.0, help="forward speed (m/s) the expert taking over keeps while it turns towards a path more than 1 rad to the side (0: on the spot, where position-only waypoint labels do not show the turn's direction)")
+    d.add_argument("--turn-speed", type=float, default=0.0, help=TURN_SPEED_HELP.format(who="the expert taking over"))
     d.add_argument("--workers", type=int, default=1, help="processes (one renderer and one policy each)")
     d.add_argument("--node-pairs", action="store_true",
                    help="also write NAME_pairs: each drive's frames against its map's nodes, labelled by distance, for the "
