@@ -91,9 +91,14 @@ def agent_label(spec: str, navigation: NavigationConfig) -> str:
         label += f", arrival below distance {navigation.arrival_threshold:g}"
     if navigation.lookahead:
         label += f", subgoal {navigation.lookahead} node(s) further"
-    if navigation.waypoint_index != NavigationConfig.waypoint_index:
-        label += f", waypoint {navigation.waypoint_index} followed"
-    return label
+    return label + _waypoint_label(navigation)
+
+
+def _waypoint_label(navigation: NavigationConfig) -> str:
+    """The report's note of a followed waypoint that is not the reference's ("" for the reference's)."""
+    if navigation.waypoint_index == NavigationConfig.waypoint_index:
+        return ""
+    return f", waypoint {navigation.waypoint_index} followed"
 
 
 def build_reference_agent(spec: str, navigation: NavigationConfig):
@@ -109,9 +114,7 @@ def build_reference_agent(spec: str, navigation: NavigationConfig):
 
 def reference_agent_label(spec: str, navigation: NavigationConfig) -> str:
     """The report's name of a registered agent: its name, and the followed waypoint where not the reference's."""
-    if navigation.waypoint_index != NavigationConfig.waypoint_index:
-        return f"{spec}, waypoint {navigation.waypoint_index} followed"
-    return spec
+    return spec + _waypoint_label(navigation)
 
 
 class PolicyAgent(Agent):
