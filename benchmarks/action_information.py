@@ -1,12 +1,13 @@
 """How much of the action labels the images hold: a plain regression from stacked images.
 
-Trains the light trunk (`convnet-small`, BatchNorm) and an MLP to regress the 8 label waypoints
+Trains the light trunk (`convnet-small`, BatchNorm; `--trunk` names another) and an MLP to regress the 8 label waypoints
 directly (MSE on action samples, AdamW) from the images of a run's training split stacked as
 channels, then scores the end point on the run's test split:
 
     python benchmarks/action_information.py runs/strnet_3k --inputs context   # the c + 1 context frames
     python benchmarks/action_information.py runs/strnet_3k --inputs goal      # current frame + goal
     python benchmarks/action_information.py runs/strnet_3k --inputs all       # context frames + goal
+    python benchmarks/action_information.py runs/strnet_3k --inputs goal --trunk convnet-small-2x2
 
 It prints the end-point R^2 and the R^2 of the end point's lateral coordinate (where a turn shows)
 every 1,000 steps. Set against `strnet eval`'s `cond_endpoint_r2` (the same end point regressed from a
@@ -41,10 +42,10 @@ def stack(batch: dict, inputs: str) -> torch.Tensor:
 
 
 class StackedRegressor(nn.Module):
-    def __init__(self, in_channels: int, horizon: int) -> None:
+    def __init__(self, in_channels: int, horizon: int, trunk: str = "convnet-small") -> None:
         super().__init__()
         self.horizon = horizon
-        self.trunk = build_trunk("convnet-small", in_channels, group_norm=False, dropout=False)
+        self.trunk = build_trunk(trunk, in_channels, group_norm=False, dropout=False)
         self.head = nn.Sequential(nn.Linear(self.trunk.num_features, 256), nn.ReLU(), nn.Linear(256, 2 * horizon))
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
@@ -70,6 +71,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run", type=Path, help="a strnet training run folder (its config.yaml names the data)")
     parser.add_argument("--inputs", choices=["context", "goal", "all"], default="all")
+    parser.add_argument("--trunk", default="convnet-small", help="the image trunk (an obs_encoder name)")
     parser.add_argument("--steps", type=int, default=6000)
     parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--lr", type=float, default=3e-4)
@@ -84,7 +86,7 @@ def main() -> None:
     chosen = np.random.default_rng(args.seed).choice(len(test), min(args.test_samples, len(test)), replace=False)
     test_loader = DataLoader(Subset(test, chosen.tolist()), batch_size=100)
     channels = stack(next(iter(test_loader)), args.inputs).shape[1]
-    model = StackedRegressor(channels, config.sampling.len_traj_pred)
+    model = StackedRegressor(channels, config.sampling.len_traj_pred, args.trunk)
     optimiser = torch.optim.AdamW(model.parameters(), args.lr)
     loader = DataLoader(train, batch_size=args.batch_size, shuffle=True, generator=torch.Generator().manual_seed(args.seed))
     start, step = time.time(), 0
@@ -99,7 +101,7 @@ def main() -> None:
             step += 1
             if step % 1000 == 0 or step == args.steps:
                 total, lateral = end_point_r2(model, test_loader, args.inputs)
-                print(f"{args.inputs}: step {step}, test end-point R^2 {total:.3f}, lateral R^2 {lateral:.3f} "
+                print(f"{args.inputs}, {args.trunk}: step {step}, test end-point R^2 {total:.3f}, lateral R^2 {lateral:.3f} "
                       f"({time.time() - start:.0f} s)", flush=True)
             if step >= args.steps:
                 break

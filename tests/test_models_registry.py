@@ -15,7 +15,7 @@ VARIANTS = [(arch, {}) for arch in list_policies()] + [
     ("strnet", {"temporal_fusion": False}),
     ("strnet", {"spatial_aggregation": False, "temporal_fusion": False}),
     ("nomad", {"context_size": 0}),
-] + [(arch, {"obs_encoder": trunk}) for arch in list_policies() for trunk in ("convnet-small", "convnet-tiny")] + [
+] + [(arch, {"obs_encoder": trunk}) for arch in list_policies() for trunk in ("convnet-small", "convnet-tiny", "convnet-small-2x2")] + [
     (arch, {"obs_encoder": "convnet-small", "trunk_norm": norm}) for arch in list_policies() for norm in ("batch", "group")
 ] + [("nomad", {"trunk_norm": "batch"})] + [
     (arch, {"obs_encoder": "convnet-small", "goal_frames": 2}) for arch in list_policies()
@@ -145,6 +145,25 @@ def test_light_trunk_replaces_both_trunks(arch):
     trunks = trunk_modules(policy)
     assert len(trunks) == 2 and all(isinstance(t, SmallConvTrunk) for t in trunks)
     assert sum(p.numel() for t in trunks for p in t.parameters()) < 3_000_000
+
+
+def test_the_grid_trunk_keeps_the_quadrants_apart():
+    from strnet.models.trunks import SmallConvTrunk, build_trunk
+
+    grid = build_trunk("convnet-small-2x2", 3, group_norm=True, dropout=False).eval()
+    assert grid.num_features == 4 * SmallConvTrunk(3).num_features == 1024
+    with torch.no_grad():
+        assert grid(torch.randn(2, 3, 64, 48)).shape == (2, 1024)
+    with pytest.raises(ValueError, match="2 x 2 grid needs images of at least 32 x 32 pixels, got \\(16, 16\\)"):
+        grid(torch.randn(1, 3, 16, 16))
+    # the pooling alone, on hand-made maps: the open side on the left, or on the right
+    grid.features, pooled = torch.nn.Identity(), SmallConvTrunk(1).eval()
+    pooled.features = torch.nn.Identity()
+    left = torch.zeros(1, 1, 4, 4)
+    left[..., :2] = 1.0
+    right = left.flip(-1)
+    assert grid(left).tolist() == [[1.0, 0.0, 1.0, 0.0]] and grid(right).tolist() == [[0.0, 1.0, 0.0, 1.0]]
+    assert pooled(left).tolist() == pooled(right).tolist() == [[0.5]]  # global pooling cannot tell them apart
 
 
 @pytest.mark.parametrize("arch, reference", [("strnet", torch.nn.GroupNorm), ("nomad", torch.nn.GroupNorm), ("vint", torch.nn.BatchNorm2d)])

@@ -5,7 +5,10 @@ default everywhere, is EfficientNet-B0 (`efficientnet-b0`; any `efficientnet-bN`
 efficientnet-pytorch works). `convnet-small` is a light alternative for CPU training: four strided
 3x3 convolution stages (32, 64, 128, 256 channels, each conv + normalisation + SiLU twice) and global
 average pooling, 256 features; `convnet-tiny` is the same with half the channels (16 ... 128, 128
-features), about a quarter of the FLOPs. They have no official checkpoint layout; a policy built with
+features), about a quarter of the FLOPs. `convnet-small-2x2` is `convnet-small` with its last map
+average-pooled to a 2 x 2 grid instead of one cell (4 x 256 = 1,024 features): global pooling keeps
+what the image holds but not where, and whether the open floor lies left or right of the view is
+what a turn depends on. They have no official checkpoint layout; a policy built with
 one saves and loads through strnet's own checkpoints only. The same key and trunk apply to STRNet, NoMaD and
 ViNT alike, so a comparison made with it stays a like-for-like comparison.
 """
@@ -22,10 +25,13 @@ TRUNKS: Registry = Registry("image trunk (obs_encoder)")
 
 
 class SmallConvTrunk(nn.Module):
-    """Strided conv stages + global average pooling: (N, C, H, W) -> (N, stage_channels[-1])."""
+    """Strided conv stages + average pooling to a grid: (N, C, H, W) -> (N, stage_channels[-1] * grid**2).
+
+    grid 1 is global average pooling; grid 2 keeps the four quadrants' averages apart (the input must be
+    at least 32 x 32, the last map 2 x 2)."""
 
     def __init__(self, in_channels: int, group_norm: bool = True, dropout: bool = False,
-                 stage_channels: tuple[int, ...] = (32, 64, 128, 256)) -> None:
+                 stage_channels: tuple[int, ...] = (32, 64, 128, 256), grid: int = 1) -> None:
         super().__init__()
         layers: list[nn.Module] = []
         previous = in_channels
@@ -38,11 +44,18 @@ class SmallConvTrunk(nn.Module):
                 ]
             previous = channels
         self.features = nn.Sequential(*layers)
-        self.num_features = previous
+        self.grid = grid
+        self.num_features = previous * grid * grid
         self.dropout = nn.Dropout(0.2) if dropout else nn.Identity()
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        return self.dropout(self.features(images).mean(dim=(2, 3)))
+        maps = self.features(images)
+        if self.grid == 1:
+            return self.dropout(maps.mean(dim=(2, 3)))
+        if min(maps.shape[-2:]) < self.grid:
+            raise ValueError(f"SmallConvTrunk: a {self.grid} x {self.grid} grid needs images of at least "
+                             f"{16 * self.grid} x {16 * self.grid} pixels, got {tuple(images.shape[-2:])}")
+        return self.dropout(nn.functional.adaptive_avg_pool2d(maps, self.grid).flatten(1))
 
     def export_friendly(self) -> None:
         """Nothing to switch: every layer traces to ONNX as it is (the trunks' export interface)."""
@@ -51,6 +64,11 @@ class SmallConvTrunk(nn.Module):
 @TRUNKS.register("convnet-small")
 def _small_convnet(in_channels: int, group_norm: bool, dropout: bool) -> nn.Module:
     return SmallConvTrunk(in_channels, group_norm, dropout)
+
+
+@TRUNKS.register("convnet-small-2x2")
+def _small_convnet_grid(in_channels: int, group_norm: bool, dropout: bool) -> nn.Module:
+    return SmallConvTrunk(in_channels, group_norm, dropout, grid=2)
 
 
 @TRUNKS.register("convnet-tiny")
