@@ -1,8 +1,8 @@
 """How much of the action labels the images hold: a plain regression from stacked images.
 
-Trains the light trunk (`convnet-small`, BatchNorm; `--trunk` names another) and an MLP to regress the 8 label waypoints
-directly (MSE on action samples, AdamW) from the images of a run's training split stacked as
-channels, then scores the end point on the run's test split:
+Trains the light trunk (`convnet-small`, BatchNorm; `--trunk` names another) and an MLP to regress
+the 8 label waypoints directly (MSE on action samples, AdamW) from the images of a run's training
+split stacked as channels, then scores the end point on the run's test split:
 
     python benchmarks/action_information.py runs/strnet_3k --inputs context   # the c + 1 context frames
     python benchmarks/action_information.py runs/strnet_3k --inputs goal      # current frame + goal

@@ -154,7 +154,8 @@ def test_the_grid_trunk_keeps_the_quadrants_apart():
     assert grid.num_features == 4 * SmallConvTrunk(3).num_features == 1024
     with torch.no_grad():
         assert grid(torch.randn(2, 3, 64, 48)).shape == (2, 1024)
-    with pytest.raises(ValueError, match="2 x 2 grid needs images of at least 32 x 32 pixels, got \\(16, 16\\)"):
+    too_small = r"2 x 2 grid needs a last map of at least that size \(images above 16 pixels a side\), got \(16, 16\) pixels, a \(1, 1\) map"
+    with pytest.raises(ValueError, match=too_small):
         grid(torch.randn(1, 3, 16, 16))
     # the pooling alone, on hand-made maps: the open side on the left, or on the right
     grid.features, pooled = torch.nn.Identity(), SmallConvTrunk(1).eval()

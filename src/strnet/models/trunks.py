@@ -27,8 +27,8 @@ TRUNKS: Registry = Registry("image trunk (obs_encoder)")
 class SmallConvTrunk(nn.Module):
     """Strided conv stages + average pooling to a grid: (N, C, H, W) -> (N, stage_channels[-1] * grid**2).
 
-    grid 1 is global average pooling; grid 2 keeps the four quadrants' averages apart (the input must be
-    at least 32 x 32, the last map 2 x 2)."""
+    grid 1 is global average pooling; grid 2 keeps the four quadrants' averages apart (the last map
+    must be at least 2 x 2: images above 16 pixels a side)."""
 
     def __init__(self, in_channels: int, group_norm: bool = True, dropout: bool = False,
                  stage_channels: tuple[int, ...] = (32, 64, 128, 256), grid: int = 1) -> None:
@@ -53,8 +53,9 @@ class SmallConvTrunk(nn.Module):
         if self.grid == 1:
             return self.dropout(maps.mean(dim=(2, 3)))
         if min(maps.shape[-2:]) < self.grid:
-            raise ValueError(f"SmallConvTrunk: a {self.grid} x {self.grid} grid needs images of at least "
-                             f"{16 * self.grid} x {16 * self.grid} pixels, got {tuple(images.shape[-2:])}")
+            raise ValueError(f"SmallConvTrunk: a {self.grid} x {self.grid} grid needs a last map of at least that size "
+                             f"(images above {16 * (self.grid - 1)} pixels a side), got {tuple(images.shape[-2:])} pixels, "
+                             f"a {tuple(maps.shape[-2:])} map")
         return self.dropout(nn.functional.adaptive_avg_pool2d(maps, self.grid).flatten(1))
 
     def export_friendly(self) -> None:
