@@ -270,3 +270,26 @@ def test_expert_localisation_benchmark_localises_beside_the_expert(tmp_path):
     for key in ("top1_at_true", "closest_at_true", "closest_ahead", "facing_away"):
         assert 0.0 <= record[key] <= 1.0
     assert record["closest_at_true"] + record["closest_ahead"] <= 1.0
+
+
+def test_no_label_where_the_goal_cannot_be_reached():
+    """A pose pushed into a pocket of the planner's grid has no path to the goal, so no label: the
+    oracle's comparison with the label skips it (the means are over the labelled steps) and the labels
+    agent stands instead of failing the whole run."""
+    from types import SimpleNamespace
+
+    from strnet.deploy.robot_config import RobotConfig
+    from strnet.evaluation.agents import LabelAgent
+
+    pocket = np.array([1.0, 2.0, 0.0])
+    agent = SimpleNamespace(field=SimpleNamespace(reachable=lambda point: False), label_steps=0, bearing_error=0.0,
+                            label_bearing=0.0, privileged=True, localised_steps=3, learned_hits=1)
+    PolicyAgent._compare_with_label(agent, pocket, np.array([0.3, 0.0]))
+    assert agent.label_steps == 0 and agent.bearing_error == agent.label_bearing == 0.0
+    extras = PolicyAgent.episode_extras(agent)
+    assert extras["learned_top1"] == pytest.approx(1 / 3) and np.isnan(extras["label_bearing_error_deg"])
+    agent.label_steps, agent.bearing_error, agent.label_bearing = 2, 30.0, 10.0
+    assert PolicyAgent.episode_extras(agent)["label_bearing_error_deg"] == 15.0
+    labels = LabelAgent()
+    labels.field, labels.robot = agent.field, RobotConfig()
+    assert labels.act({"pose": pocket}) == (0.0, 0.0)

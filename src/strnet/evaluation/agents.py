@@ -158,6 +158,8 @@ class LabelAgent(Agent):
         from strnet.deploy.pd_controller import pd_command
         from strnet.sim.expert import expert_waypoints
 
+        if not self.field.reachable(np.asarray(observation["pose"])[:2]):
+            return 0.0, 0.0  # no path to the goal from here, so no label: stand (the episode fails)
         waypoints = expert_waypoints(self.field, self.robot, observation["pose"], self.len_traj_pred)
         return pd_command(waypoints[self.waypoint_index], self.robot.max_v, self.robot.max_w, self.robot.dt)
 

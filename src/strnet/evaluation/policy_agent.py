@@ -150,6 +150,7 @@ class PolicyAgent(Agent):
         self.learned_hits = self.localised_steps = 0
         self.field = info.episode.field if self.privileged else None
         self.bearing_error = self.label_bearing = 0.0
+        self.label_steps = 0
         self.closest_nodes: list[int] = []
 
     def act(self, observation: dict[str, Any]) -> tuple[float, float]:
@@ -173,6 +174,9 @@ class PolicyAgent(Agent):
     def _compare_with_label(self, pose, waypoint: np.ndarray) -> None:
         from strnet.sim.expert import expert_waypoints
 
+        if not self.field.reachable(np.asarray(pose)[:2]):
+            return  # pushed into a pocket of the planner's grid with no path to the goal: no label exists there
+        self.label_steps += 1
         label = expert_waypoints(self.field, self.robot_config, pose, self.backend.len_traj_pred)[self.navigation.waypoint_index]
         followed, wanted = np.arctan2(waypoint[1], waypoint[0]), np.arctan2(label[1], label[0])
         self.bearing_error += float(np.degrees(abs(wrap_angle(followed - wanted))))
@@ -181,8 +185,8 @@ class PolicyAgent(Agent):
     def episode_extras(self) -> dict[str, Any]:
         if not self.privileged:
             return {"closest_nodes": list(self.closest_nodes), "localisation_radius": self.navigation.radius}
-        steps = self.localised_steps
+        steps, labelled = self.localised_steps, self.label_steps
         nan = float("nan")
         return {"learned_top1": self.learned_hits / steps if steps else nan,
-                "label_bearing_error_deg": self.bearing_error / steps if steps else nan,
-                "label_bearing_deg": self.label_bearing / steps if steps else nan}
+                "label_bearing_error_deg": self.bearing_error / labelled if labelled else nan,
+                "label_bearing_deg": self.label_bearing / labelled if labelled else nan}
