@@ -208,10 +208,9 @@ def _run_scenes(config: DaggerConfig, scene_indices: list[int]) -> tuple[list[di
             pair_trajectories += _write_node_pairs(config, episode, f"{env}_{seed:06d}", drive)
         rng = np.random.default_rng([seed, 11])
         for t in takeover_steps(len(frames) - 1, config.takeover_every, config.context):
-            if not episode.field.reachable(poses[t, :2]):
+            remaining = episode.field.distance_from(poses[t, :2])
+            if not np.isfinite(remaining):
                 continue  # the policy pushed into a pocket with no path to the goal: the expert has no answer there
-            cell = episode.grid.nearest_free(poses[t, :2])
-            remaining = episode.shortest_path if cell is None else float(episode.field.distance[cell])
             driver = ExpertDriver(episode.field, robot, config.noise, pursuit=config.pursuit, rng=rng)
             max_steps = int(4 * max(remaining, 1.0) / robot.max_v * robot.frame_rate) + 40
             expert_frames, expert_poses, _, outcome = drive_expert(sim, driver, episode.goal, max_steps, sim.reset(poses[t]))

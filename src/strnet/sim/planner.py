@@ -126,9 +126,13 @@ class CostToGo:
         self.distance = dist.reshape(grid.shape)
         self.predecessor = pred.reshape(grid.shape)
 
-    def reachable(self, point: np.ndarray) -> bool:
+    def distance_from(self, point: np.ndarray) -> float:
+        """Path cost from the free cell nearest `point` to the goal; inf when no path leads there."""
         cell = self.grid.nearest_free(point)
-        return cell is not None and np.isfinite(self.distance[cell])
+        return float("inf") if cell is None else float(self.distance[cell])
+
+    def reachable(self, point: np.ndarray) -> bool:
+        return bool(np.isfinite(self.distance_from(point)))
 
     def grid_path(self, start: np.ndarray) -> np.ndarray:
         """Cell-centre path (N, 2) from the free cell nearest `start` to the goal; raises when unreachable."""
