@@ -17,7 +17,7 @@ def test_training_configs_are_valid_runs_on_the_generated_dataset(tmp_path):
         assert config.policy.arch == arch
         assert raw["datasets"][DATASET]["metric_waypoint_spacing"] == 0.104
         assert raw["max_minutes"] == QuickstartBudget().train_minutes
-        assert raw["obs_encoder"] == "convnet-small" and raw["datasets"][DATASET]["data_folder"] == str(tmp_path / DATASET)
+        assert raw["obs_encoder"] == "convnet-small-2x2" and raw["datasets"][DATASET]["data_folder"] == str(tmp_path / DATASET)
 
 
 @pytest.mark.parametrize("name", ["cpu_strnet.yaml", "cpu_nomad.yaml"])
@@ -27,7 +27,7 @@ def test_presets_resolve_by_name_and_validate(name, tmp_path, monkeypatch):
     assert name in preset_names()
     monkeypatch.chdir(tmp_path)  # no file of that name here: the shipped preset is used
     config = load_run_config(name, [f"datasets.strnet_sim.data_folder={tmp_path}"])
-    assert config.policy.obs_encoder == "convnet-small" and config.policy.trunk_norm == "batch"
+    assert config.policy.obs_encoder == "convnet-small-2x2" and config.policy.trunk_norm == "batch"
     assert config.train.max_minutes == 60 and config.train.distance_bias_init == "auto"
     with pytest.raises(FileNotFoundError, match="cpu_strnet.yaml"):
         load_run_config("cpu_strnt.yaml")

@@ -141,10 +141,12 @@ def run_quickstart(out: Path, budget: QuickstartBudget) -> Path:
         "sim", "generate", "--out", str(data_dir), "--scenes", str(budget.scenes), "--name", DATASET,
         "--image-size", str(width), str(height), "--min-length", "3", "--max-length", "12", "--split-excursions",
         "--test-fraction", str(budget.test_fraction), "--workers", str(lanes), "--no-progress"])], log_dir, log, lanes=1)
-    runs, train_jobs = {}, []
+    runs, train_jobs, trunks = {}, [], set()
     for arch in ("strnet", "nomad"):
         config_path = out / f"train_{arch}.yaml"
-        config_path.write_text(yaml.safe_dump(training_config(arch, data_dir, budget), sort_keys=False))
+        config = training_config(arch, data_dir, budget)
+        trunks.add(config["obs_encoder"])
+        config_path.write_text(yaml.safe_dump(config, sort_keys=False))
         runs[arch] = out / "runs" / arch
         train_jobs.append((f"train {arch}", ["train", "-c", str(config_path), "--run-dir", str(runs[arch]), "--device", "cpu"]))
     timings.update(run_jobs(train_jobs, log_dir, log, lanes))  # side by side, one thread each
@@ -167,7 +169,7 @@ def run_quickstart(out: Path, budget: QuickstartBudget) -> Path:
         f"Budget (not the paper's setting): {budget.scenes} generated scenes at {width}x{height}, "
         f"{budget.train_minutes:g} min of CPU training per policy, "
         f"{'the two side by side with one thread each' if budget.workers > 1 else 'one after the other'}, with the "
-        f"cpu_<arch>.yaml recipe (light convnet-small trunks; STRNet with one graph block; batch {budget.batch_size}, "
+        f"cpu_<arch>.yaml recipe (light {', '.join(sorted(trunks))} trunks; STRNet with one graph block; batch {budget.batch_size}, "
         f"seed {budget.seed}), {budget.episodes} episodes per task and environment, {budget.num_samples} action samples "
         f"per step. Wall time {total / 60:.1f} min."
     )

@@ -38,7 +38,7 @@ METHODS: tuple[Method, ...] = (
     Method("strnet-neither", "STRNet w/o SA, TF", "strnet", {"spatial_aggregation": False, "temporal_fusion": False}, _ONE_BLOCK),
 )
 # The CPU presets' trunk and image size, shared by every method.
-CPU_COMMON = {"image_size": [32, 32], "obs_encoder": "convnet-small", "trunk_norm": "batch"}
+CPU_COMMON = {"image_size": [32, 32], "obs_encoder": "convnet-small-2x2", "trunk_norm": "batch"}
 BY_NAME = {m.name: m for m in METHODS}
 BASELINES = ("vint", "nomad", "nomad-0", "navibridger")
 ABLATIONS = ("strnet-no-sa", "strnet-no-tf", "strnet-neither")

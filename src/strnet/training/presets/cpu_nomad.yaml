@@ -15,8 +15,10 @@ context_size: 3
 len_traj_pred: 8
 image_size: [32, 32]
 # The light trunk with BatchNorm: per-image GroupNorm hides how much the current and goal images
-# differ, and EfficientNet-B0 costs ~5x more per step on a CPU.
-obs_encoder: convnet-small
+# differ, and EfficientNet-B0 costs ~5x more per step on a CPU. Its last map is pooled to a 2 x 2 grid,
+# not to one vector: global pooling loses on which side the open floor lies (30 minutes of STRNet from
+# scratch: 22 % / 30 % basic success against 8 % / 24 % with global pooling, `convnet-small`).
+obs_encoder: convnet-small-2x2
 trunk_norm: batch
 batch_size: 16
 epochs: 1000            # the time budget ends the run
