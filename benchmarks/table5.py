@@ -1,7 +1,7 @@
 """The paper's Table 5 for every method: parameters, forward FLOPs per control step, latency / NoMaD.
 
 Parameters and FLOPs come from `strnet.evaluation.complexity` (reference configs: 96 x 96, ViNT
-85 x 64; `--cpu-preset` uses the CPU presets' 32 x 32 convnet-small-2x2 builds instead). Latency is the
+85 x 64; `--cpu-preset` uses the CPU presets' 32 x 32 light-trunk builds instead). Latency is the
 median time of one control step (encode context + goal, predict the distance, sample 8 trajectories;
 `strnet models`' control step, batch 1), measured for every method in alternating rounds and reported
 as a ratio to NoMaD's median of the same run. Randomly initialised weights (the time does not depend on
@@ -30,7 +30,7 @@ def main() -> int:
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--repeats", type=int, default=5, help="timed control steps per method and round")
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--cpu-preset", action="store_true", help="the CPU presets' builds (32x32, convnet-small-2x2)")
+    parser.add_argument("--cpu-preset", action="store_true", help="the CPU presets' builds (32x32, their light trunk)")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
 

@@ -69,7 +69,7 @@ def trunk_flops(policy, encode) -> tuple[int, int]:
 
 def _parameter_counts(policy) -> dict[str, Any]:
     """`strnet models`' counts; a policy with no reference layout (a non-reference trunk such as the CPU
-    presets' convnet-small-2x2) has no reference file count (None)."""
+    presets' light trunk) has no reference file count (None)."""
     from strnet.models.commands import parameter_counts
     from strnet.models.official import EXTENSION_KEYS
 

@@ -37,8 +37,6 @@ METHODS: tuple[Method, ...] = (
     Method("strnet-no-tf", "STRNet w/o TF", "strnet", {"temporal_fusion": False}, _ONE_BLOCK),
     Method("strnet-neither", "STRNet w/o SA, TF", "strnet", {"spatial_aggregation": False, "temporal_fusion": False}, _ONE_BLOCK),
 )
-# The CPU presets' trunk and image size, shared by every method.
-CPU_COMMON = {"image_size": [32, 32], "obs_encoder": "convnet-small-2x2", "trunk_norm": "batch"}
 BY_NAME = {m.name: m for m in METHODS}
 BASELINES = ("vint", "nomad", "nomad-0", "navibridger")
 ABLATIONS = ("strnet-no-sa", "strnet-no-tf", "strnet-neither")
@@ -50,10 +48,20 @@ def method(name: str) -> Method:
     return BY_NAME[name]
 
 
+def cpu_common() -> dict[str, Any]:
+    """The CPU presets' image size and trunk, shared by every method, read from the shipped preset."""
+    import yaml
+
+    from strnet.training.config import PRESETS_DIR
+
+    preset = yaml.safe_load((PRESETS_DIR / "cpu_nomad.yaml").read_text())
+    return {key: preset[key] for key in ("image_size", "obs_encoder", "trunk_norm")}
+
+
 def build_method_policy(name: str, cpu_preset: bool = False, **config: Any):
     """The method's policy (reference config, or the CPU presets' with `cpu_preset`; `config` wins), untrained."""
     from strnet.models.policy import build_policy
 
     m = method(name)
-    preset = {**CPU_COMMON, **m.cpu} if cpu_preset else {}
+    preset = {**cpu_common(), **m.cpu} if cpu_preset else {}
     return build_policy(m.arch, **{**preset, **m.overrides, **config}).eval()
