@@ -134,13 +134,13 @@ def test_bench_cli_oracle_end_to_end(tmp_path):
     out = tmp_path / "bench"
     rc = main(["bench", "--policy", str(checkpoint), "--localisation", "oracle", "--task", "basic", "--env", "indoor",
                "--episodes", "1", "--out", str(out), "--image-size", "32", "32", "--num-samples", "2", "--plots", "0",
-               "--sample-choice", "mean", "--no-progress"])
+               "--sample-choice", "mean", "--guidance", "2", "--no-progress"])
     assert rc == 0
     records = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
     assert len(records) == 1 and records[0]["localisation"] == "oracle" and "learned_top1" in records[0]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["localisation"] == "oracle" and "oracle localisation" in summary["title"]
-    assert "the samples' mean followed" in summary["title"]
+    assert "the samples' mean followed" in summary["title"] and "guidance 2" in summary["title"]
     row = summary["rows"][0]
     assert row["localisation"] == "oracle" and 0.0 <= row["learned_top1"] <= 1.0
     assert row["label_bearing_error_deg"] == pytest.approx(records[0]["label_bearing_error_deg"])  # one episode
@@ -156,10 +156,14 @@ def test_bench_cli_refuses_oracle_for_reference_agents(tmp_path, capsys):
     assert not (tmp_path / "b").exists()
 
 
-def test_bench_cli_refuses_a_sample_choice_for_reference_agents(tmp_path, capsys):
+def test_bench_cli_refuses_sampling_options_for_reference_agents(tmp_path, capsys):
     rc = main(["bench", "--policy", "expert", "--sample-choice", "mean", "--episodes", "1", "--out", str(tmp_path / "b"),
                "--no-progress"])
     assert rc == 2 and "--sample-choice mean applies to a learned policy" in capsys.readouterr().err
+    assert not (tmp_path / "b").exists()
+    rc = main(["bench", "--policy", "random", "--guidance", "2", "--episodes", "1", "--out", str(tmp_path / "b"),
+               "--no-progress"])
+    assert rc == 2 and "--guidance 2 applies to a learned policy" in capsys.readouterr().err
     assert not (tmp_path / "b").exists()
 
 

@@ -44,6 +44,8 @@ class TorchBackend:
             self.sampler = CachedBridgeSampler(self.policy)
         # A prior that samples from the context frames themselves (NaviBridger's cVAE) gets them with `sample`.
         self.sampling_reads_frames = bool(policy.sampling_reads_frames)
+        # Classifier-free guidance needs a DDPM denoiser and a goal-masked condition to guide it with.
+        self.can_guide = policy.capabilities.sampler == "ddpm" and self.can_mask_goal
 
     def _in(self, array: np.ndarray):
         return self.torch.from_numpy(np.ascontiguousarray(array)).to(self.device)
@@ -97,14 +99,40 @@ class TorchBackend:
                              "pass obs_img (1, 3*(context_size+1), H, W) to sample")
         return {"obs_img": self._in(np.asarray(obs_img, dtype=np.float32))}
 
-    def sample(self, cond: np.ndarray, num_samples: int, generator=None, obs_img: np.ndarray | None = None) -> np.ndarray:
+    def _check_guidance(self, masked: np.ndarray | None, guidance: float) -> None:
+        if not self.can_guide:
+            raise ValueError(f"guidance={guidance}: classifier-free guidance needs a DDPM policy that can mask its goal "
+                             f"(strnet, nomad); the {self.arch} policy is not one")
+        if masked is None:
+            raise ValueError(f"guidance={guidance} needs the goal-masked condition (masked=...) to guide with")
+
+    def sample(self, cond: np.ndarray, num_samples: int, generator=None, obs_img: np.ndarray | None = None,
+               masked: np.ndarray | None = None, guidance: float = 1.0) -> np.ndarray:
         """cond (1, D') [, obs_img (1, 3(c+1), H, W), the context frames, oldest first] -> waypoints
-        (num_samples, L, 2) in normalised units. Only a prior that samples from the frames reads obs_img."""
+        (num_samples, L, 2) in normalised units. Only a prior that samples from the frames reads obs_img.
+        `guidance` other than 1 guides the denoiser with `masked` (1, D'), the goal-masked condition of
+        the same context (classifier-free guidance, `strnet.models.diffusion.guided_noise`)."""
+        if guidance != 1:
+            self._check_guidance(masked, guidance)
+            return self._out(self.sampler.sample(self._in(cond), num_samples, generator, masked=self._in(masked),
+                                                 guidance=guidance))
         if self.sampler is None:  # a regression policy: one predicted trajectory
             return self.sample_reference(cond, num_samples, generator, obs_img)
         return self._out(self.sampler.sample(self._in(cond), num_samples, generator, **self._frames(obs_img)))
 
-    def sample_reference(self, cond: np.ndarray, num_samples: int, generator=None, obs_img: np.ndarray | None = None) -> np.ndarray:
+    def sample_reference(self, cond: np.ndarray, num_samples: int, generator=None, obs_img: np.ndarray | None = None,
+                         masked: np.ndarray | None = None, guidance: float = 1.0) -> np.ndarray:
         """`sample` computed as the reference does: the condition repeated per trajectory, eager UNet calls."""
         with self.torch.no_grad():
-            return self._out(self.policy.sample_from_cond(self._in(cond), num_samples, generator, **self._frames(obs_img)))[0]
+            if guidance == 1:
+                return self._out(self.policy.sample_from_cond(self._in(cond), num_samples, generator, **self._frames(obs_img)))[0]
+            self._check_guidance(masked, guidance)
+            from strnet.models.diffusion import guided_noise
+
+            policy, masked_cond = self.policy, self._in(masked)
+
+            def noise_fn(x, t, cond_rows):
+                return guided_noise(policy.predict_noise(x, t, cond_rows),
+                                    policy.predict_noise(x, t, masked_cond.expand(len(x), -1)), guidance)
+
+            return self._out(policy.sample_from_cond(self._in(cond), num_samples, generator, noise_fn=noise_fn))[0]

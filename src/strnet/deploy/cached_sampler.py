@@ -26,6 +26,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from strnet.models import diffusion
 
 
 class MatmulConv1d(nn.Module):
@@ -106,19 +107,34 @@ class CachedSampler:
         return self._graphs[key]
 
     @torch.no_grad()
-    def sample(self, cond: torch.Tensor, num_samples: int, generator: torch.Generator | None = None) -> torch.Tensor:
-        """cond (1, D) -> waypoints (num_samples, L, 2), as `policy.sample_from_cond(cond, num_samples)[0]`."""
+    def sample(self, cond: torch.Tensor, num_samples: int, generator: torch.Generator | None = None,
+               masked: torch.Tensor | None = None, guidance: float = 1.0) -> torch.Tensor:
+        """cond (1, D) -> waypoints (num_samples, L, 2), as `policy.sample_from_cond(cond, num_samples)[0]`.
+
+        With `guidance` other than 1, each noise prediction is guided (`diffusion.guided_noise`) by the
+        prediction from `masked` (1, D), the goal-masked condition of the same context; the generator
+        draws are the same either way."""
         if cond.shape[0] != 1:
             raise ValueError(f"CachedSampler.sample: cond must be (1, D), got {tuple(cond.shape)}")
+        guided = guidance != 1
+        if guided and (masked is None or masked.shape != cond.shape):
+            raise ValueError(f"CachedSampler.sample: guidance={guidance} needs the goal-masked condition of shape "
+                             f"{tuple(cond.shape)}, got {None if masked is None else tuple(masked.shape)}")
         scheduler = self.policy.noise_scheduler
         timesteps = scheduler.timesteps.to(cond.device)
         biases = self.unet.film_biases(timesteps, cond.expand(len(timesteps), -1))  # [(T, C)]
+        masked_biases = self.unet.film_biases(timesteps, masked.expand(len(timesteps), -1)) if guided else None
         row = {int(t): i for i, t in enumerate(scheduler.timesteps)}
 
         def noise_fn(sample: torch.Tensor, t: torch.Tensor, _cond: torch.Tensor) -> torch.Tensor:
             i = row[int(t)]
             step_biases = [b[i : i + 1] for b in biases]
-            return self._graph(sample, step_biases)(sample, step_biases)
+            graph = self._graph(sample, step_biases)
+            eps = graph(sample, step_biases)
+            if not guided:
+                return eps
+            step_masked = [b[i : i + 1] for b in masked_biases]
+            return diffusion.guided_noise(eps, graph(sample, step_masked), guidance)
 
         return self.policy.sample_from_cond(cond, num_samples, generator, noise_fn=noise_fn)[0]
 

@@ -28,6 +28,12 @@ Reference semantics (visualnav-transformer `deployment/src/navigate.py`, `explor
   `sample_choice="mean"` (our option; the reference follows sample 0) follows the waypoint of the
   samples' mean instead: one sample is a draw from the policy's whole conditional distribution, so
   when that distribution is broad the robot's heading jitters by its full width from step to step.
+- `guidance` (our option; 1 is the reference): classifier-free guidance of the denoiser. Each noise
+  prediction becomes eps_masked + guidance * (eps_goal - eps_masked), eps_masked being the prediction
+  from the same context with the goal masked (the condition the policy explores with, which training
+  with `goal_mask_prob` > 0 teaches). Above 1 the samples move further in the direction the goal moves
+  them; it costs one more goal-trunk pass and twice the UNet evaluations per step. DDPM policies
+  that can mask their goal (STRNet, NoMaD), PyTorch backend.
 - the reference waits until the context holds c + 1 frames; `pad_context=True` instead repeats the
   first frame, so that a decision comes back from the first step (what the NavDP harness expects).
 
@@ -74,6 +80,7 @@ class NavigatorConfig:
     waypoint_index: int = 2
     num_samples: int = 8
     sample_choice: str = "first"  # SAMPLE_CHOICES: sample 0 as the reference, or the samples' mean
+    guidance: float = 1.0  # classifier-free guidance of the denoiser by the goal (1: none, the reference)
     pad_context: bool = False
     mode: str = "cached"
     crop: str = "4:3"  # observation.CROPS: "4:3" as in training, "none" as the reference deploys
@@ -92,6 +99,9 @@ class NavigatorConfig:
             value = getattr(self, key)
             if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0):
                 raise ValueError(f"NavigatorConfig: {key}={value!r} must be a number >= 0, or None")
+        guidance = self.guidance
+        if isinstance(guidance, bool) or not isinstance(guidance, (int, float)) or not 0 <= guidance < float("inf"):
+            raise ValueError(f"NavigatorConfig: guidance={self.guidance!r} must be a finite number >= 0 (1: no guidance)")
         if not isinstance(self.num_samples, int) or self.num_samples < 1:
             raise ValueError(f"NavigatorConfig: num_samples={self.num_samples!r} must be an integer >= 1")
         if not isinstance(self.waypoint_index, int) or self.waypoint_index < 0:
@@ -154,6 +164,11 @@ class Navigator:
                 f"NavigatorConfig: waypoint_index={self.config.waypoint_index} but the policy predicts "
                 f"{backend.len_traj_pred} waypoints"
             )
+        if self.config.guidance != 1 and not getattr(backend, "can_guide", False):
+            raise ValueError(
+                f"NavigatorConfig: guidance={self.config.guidance} needs a DDPM policy that can mask its goal (strnet, "
+                f"nomad) behind the PyTorch backend; the {backend.arch} policy on the {backend.name} backend cannot guide"
+            )
         self.cache = FrameFeatureCache(backend.context_size + 1)
         self.generator = backend.make_generator(seed)
         self.task = "explore"
@@ -211,12 +226,16 @@ class Navigator:
         localised = time.perf_counter()
         config = self.config
         sample = self.backend.sample_reference if config.mode == "reference" else self.backend.sample
-        # A backend whose policy samples from the context frames (NaviBridger's cVAE prior) gets them, stacked.
-        frames = {}
+        # A backend whose policy samples from the context frames (NaviBridger's cVAE prior) gets them, stacked;
+        # a guided sampler gets the goal-masked condition (exploring, the condition is the masked one already).
+        extra = {}
         if getattr(self.backend, "sampling_reads_frames", False):
             context = self.cache.frames()
-            frames["obs_img"] = context.reshape(1, -1, *context.shape[2:])
-        samples = sample(cond[subgoal_index : subgoal_index + 1], config.num_samples, self.generator, **frames)
+            extra["obs_img"] = context.reshape(1, -1, *context.shape[2:])
+        if config.guidance != 1 and self.task != "explore":
+            extra["masked"] = self._condition(self.goal_frames_for_explore(), masked=True)
+            extra["guidance"] = config.guidance
+        samples = sample(cond[subgoal_index : subgoal_index + 1], config.num_samples, self.generator, **extra)
         self.last_timings = {"localise": localised - started, "sample": time.perf_counter() - localised}
         trajectories = samples * config.robot.metres_per_unit
         followed = trajectories[0] if config.sample_choice == "first" else trajectories.mean(axis=0)

@@ -125,6 +125,7 @@ class OnnxBackend:
         self.prior = self.metadata.get("prior_policy") if self.bridge else None
         # NaviBridger's cVAE prior samples from the context frames: the Navigator then passes them to `sample`.
         self.sampling_reads_frames = self.prior == "cvae"
+        self.can_guide = False  # classifier-free guidance (NavigatorConfig.guidance) runs in the PyTorch backend only
         if self.ddpm or self.bridge:
             self.action_min = np.asarray(self.metadata["action_min"], dtype=np.float32)
             self.action_max = np.asarray(self.metadata["action_max"], dtype=np.float32)

@@ -71,11 +71,11 @@ class _SlotBackend:
     def predict_distance(self, cond):
         return self._call("predict_distance", cond)
 
-    def sample(self, cond, num_samples, generator=None, obs_img=None):
-        return self._call("sample", cond, num_samples, generator, obs_img)
+    def sample(self, cond, num_samples, generator=None, obs_img=None, masked=None, guidance=1.0):
+        return self._call("sample", cond, num_samples, generator, obs_img, masked, guidance)
 
-    def sample_reference(self, cond, num_samples, generator=None, obs_img=None):
-        return self._call("sample_reference", cond, num_samples, generator, obs_img)
+    def sample_reference(self, cond, num_samples, generator=None, obs_img=None, masked=None, guidance=1.0):
+        return self._call("sample_reference", cond, num_samples, generator, obs_img, masked, guidance)
 
 
 class CallBatcher:
@@ -154,7 +154,7 @@ class CallBatcher:
             if method == "fuse":
                 key = (method, args[2] is None)
             elif method == "sample":
-                key = (method, int(args[1]))
+                key = (method, int(args[1]), float(args[5]))  # the number of samples and the guidance
             else:
                 key = (method,)
             groups.setdefault(key, []).append(slot)
@@ -204,33 +204,41 @@ class CallBatcher:
 
         What `CachedSampler.sample` computes for each call alone: FiLM biases per condition, initial
         noise and step noise from the call's generator in the sequential order; the noise predictions of
-        all calls are one batched UNet evaluation per diffusion step.
+        all calls are one batched UNet evaluation per diffusion step. Guided calls (all of a group share
+        the guidance) add the rows of their goal-masked conditions to the same evaluation.
         """
+        from strnet.models.diffusion import guided_noise
+
         import torch
 
         backend = self.backend
         policy, unet = backend.policy, backend.sampler.unet
         scheduler = policy.noise_scheduler
         device = backend.device
-        num_samples = int(calls[0][1])
+        num_samples, guidance = int(calls[0][1]), float(calls[0][5])
         shape = (num_samples, int(policy.config.len_traj_pred), 2)
         with torch.no_grad():
             conds = [torch.from_numpy(np.ascontiguousarray(c[0])).to(device) for c in calls]
             if any(c.shape[0] != 1 for c in conds):
                 raise ValueError(f"batched sampling: every condition must be (1, D), got {[tuple(c.shape) for c in conds]}")
+            if guidance != 1:
+                for call in calls:
+                    backend._check_guidance(call[4], guidance)
+                conds = conds + [torch.from_numpy(np.ascontiguousarray(c[4])).to(device) for c in calls]
             timesteps = scheduler.timesteps.to(device)
-            biases = [unet.film_biases(timesteps, c.expand(len(timesteps), -1)) for c in conds]  # per call [(T, C)]
+            biases = [unet.film_biases(timesteps, c.expand(len(timesteps), -1)) for c in conds]  # per row block [(T, C)]
             xs = []
-            for c, call in zip(conds, calls):
-                generator = call[2]  # (cond, num_samples, generator, obs_img)
+            for c, call in zip(conds[: len(calls)], calls):
+                generator = call[2]  # (cond, num_samples, generator, obs_img, masked, guidance)
                 gen_device = generator.device if generator is not None else c.device
                 xs.append(torch.randn(shape, generator=generator, device=gen_device, dtype=c.dtype).to(device))
             for i, t in enumerate(scheduler.timesteps):
-                x = torch.cat(xs)
+                x = torch.cat(xs if guidance == 1 else xs + xs)
                 step_biases = [torch.cat([b[k][i : i + 1].expand(num_samples, -1) for b in biases]) for k in range(len(biases[0]))]
-                eps = self._unet_graph(unet, x, step_biases)(x, step_biases)
-                xs = [scheduler.step(e, t, xe, generator=c[2]).prev_sample
-                      for e, xe, c in zip(eps.split(num_samples), xs, calls)]
+                eps = list(self._unet_graph(unet, x, step_biases)(x, step_biases).split(num_samples))
+                if guidance != 1:
+                    eps = [guided_noise(e, m, guidance) for e, m in zip(eps[: len(calls)], eps[len(calls) :])]
+                xs = [scheduler.step(e, t, xe, generator=c[2]).prev_sample for e, xe, c in zip(eps, xs, calls)]
             return [policy.waypoints_from_normalized(x).reshape(1, *shape)[0].detach().cpu().numpy() for x in xs]
 
     def _unet_graph(self, unet, sample, biases):

@@ -39,6 +39,9 @@ def register(subparsers) -> None:
     p.add_argument("--num-samples", type=int, default=8, help="action samples per step (policy agents)")
     p.add_argument("--sample-choice", default="first", choices=SAMPLE_CHOICES,
                    help="policy agents: follow sample 0 of the action samples (the reference) or their mean")
+    p.add_argument("--guidance", type=float, default=NavigationConfig.guidance,
+                   help="policy agents: classifier-free guidance of the denoiser by the goal, eps_masked + G (eps_goal - "
+                        "eps_masked) (1: none, the reference; DDPM policies that mask their goal: strnet, nomad)")
     p.add_argument("--localisation", default="learned", choices=LOCALISATION_MODES,
                    help="policy agents: closest node from the distance head (learned) or the simulator's pose (oracle)")
     p.add_argument("--radius", type=int, default=NavigationConfig.radius,
@@ -134,8 +137,9 @@ def run(args) -> int:
     # Loaded (and checked to be a navigation policy) before a simulator starts, for either runner.
     policy = None if args.policy in AGENTS else load_navigation_policy(args.policy, args.arch, args.device)
     navigation = NavigationConfig(num_samples=args.num_samples, localisation=args.localisation, sample_choice=args.sample_choice,
-                                  radius=args.radius, close_threshold=args.close_threshold, arrival_threshold=args.arrival_threshold,
-                                  lookahead=args.lookahead, waypoint_index=args.waypoint_index)
+                                  guidance=args.guidance, radius=args.radius, close_threshold=args.close_threshold,
+                                  arrival_threshold=args.arrival_threshold, lookahead=args.lookahead,
+                                  waypoint_index=args.waypoint_index)
     if args.batch_episodes > 1:
         from strnet.evaluation.batched_runner import build_agents, run_tasks_batched
 

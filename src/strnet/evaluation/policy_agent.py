@@ -72,6 +72,8 @@ def refuse_policy_options(spec: str, navigation: NavigationConfig) -> None:
                          "the distance head (the expert localises with the true pose, the random agent not at all)")
     if sample_choice != "first":
         raise ValueError(f"--sample-choice {sample_choice} applies to a learned policy; the {spec!r} agent samples nothing")
+    if navigation.guidance != NavigationConfig.guidance:
+        raise ValueError(f"--guidance {navigation.guidance:g} applies to a learned policy; the {spec!r} agent samples nothing")
     for key in ("radius", "close_threshold", "arrival_threshold", "lookahead"):
         if getattr(navigation, key) != getattr(NavigationConfig, key):  # the dataclass field's default
             flag = "--" + key.replace("_", "-")
@@ -83,6 +85,8 @@ def agent_label(spec: str, navigation: NavigationConfig) -> str:
     label = f"{Path(str(spec)).name}, {navigation.localisation} localisation"
     if navigation.sample_choice != "first":
         label += ", the samples' mean followed"
+    if navigation.guidance != NavigationConfig.guidance:
+        label += f", guidance {navigation.guidance:g}"
     if navigation.radius != NavigationConfig.radius:
         label += f", radius {navigation.radius}"
     if navigation.close_threshold != NavigationConfig.close_threshold:

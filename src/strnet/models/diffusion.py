@@ -47,6 +47,13 @@ waypoints_to_deltas = geometry.positions_to_deltas
 deltas_to_waypoints = geometry.deltas_to_positions
 
 
+def guided_noise(eps_goal: torch.Tensor, eps_masked: torch.Tensor, guidance: float) -> torch.Tensor:
+    """Classifier-free guidance: eps_masked + guidance * (eps_goal - eps_masked). Guidance 1 is the
+    goal-conditioned prediction itself, 0 the goal-masked one, above 1 moves the samples further in the
+    direction the goal moves them."""
+    return eps_masked + guidance * (eps_goal - eps_masked)
+
+
 def ddpm_sample(
     noise_fn: NoiseFn,
     cond: torch.Tensor,
