@@ -99,3 +99,22 @@ def test_call_batcher_guided_samples_equal_each_agent_alone():
     assert batcher.calls == 1 and batcher.queries == 3
     for slot in conditions:
         np.testing.assert_allclose(alone[slot], together[slot], rtol=0, atol=1e-5)
+
+
+def test_robot_commands_take_the_guidance(tmp_path):
+    """`strnet navigate` / `strnet serve` and the ROS nodes pass --guidance to the Navigator; a policy that
+    cannot guide is refused by name before any frame arrives."""
+    import argparse
+
+    from strnet.deploy.ros_common import add_node_arguments, build_navigator
+    from helpers.deploy import save_checkpoint
+
+    parser = argparse.ArgumentParser()
+    add_node_arguments(parser)
+    nomad = save_checkpoint(tiny_policy("nomad"), tmp_path / "nomad")
+    navigator, goal = build_navigator(parser.parse_args([str(nomad), "--guidance", "2"]))
+    assert navigator.config.guidance == 2.0 and goal is None
+    assert build_navigator(parser.parse_args([str(nomad)]))[0].config.guidance == 1.0
+    vint = save_checkpoint(tiny_policy("vint"), tmp_path / "vint")
+    with pytest.raises(ValueError, match="guidance=2.0 needs a DDPM policy .* the vint policy"):
+        build_navigator(parser.parse_args([str(vint), "--guidance", "2"]))

@@ -64,6 +64,8 @@ def _navigator_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--close-threshold", type=float, default=3.0)
     parser.add_argument("--waypoint", type=int, default=2, help="index of the followed waypoint")
     parser.add_argument("--num-samples", type=int, default=8)
+    parser.add_argument("--guidance", type=float, default=1.0,
+                        help="classifier-free guidance of the denoiser by the goal (1: none, the reference; strnet and nomad)")
     parser.add_argument("--device", default=None)
     parser.add_argument("--seed", type=int, default=0)
 

@@ -186,6 +186,8 @@ def add_node_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--close-threshold", type=float, default=3.0)
     parser.add_argument("--waypoint", type=int, default=2, help="index of the followed waypoint")
     parser.add_argument("--num-samples", type=int, default=8)
+    parser.add_argument("--guidance", type=float, default=1.0,
+                        help="classifier-free guidance of the denoiser by the goal (1: none, the reference; strnet and nomad)")
     parser.add_argument("--device", default=None)
     parser.add_argument("--seed", type=int, default=0)
 
@@ -207,6 +209,7 @@ def build_navigator(args: argparse.Namespace):
     config = NavigatorConfig.from_robot_yaml(
         args.robot_config, radius=args.radius, close_threshold=args.close_threshold,
         waypoint_index=args.waypoint, num_samples=args.num_samples, crop=getattr(args, "crop", "4:3"),
+        guidance=getattr(args, "guidance", 1.0),
     )
     goal: Any = None
     if getattr(args, "topomap", None):
