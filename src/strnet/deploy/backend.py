@@ -99,7 +99,8 @@ class TorchBackend:
                              "pass obs_img (1, 3*(context_size+1), H, W) to sample")
         return {"obs_img": self._in(np.asarray(obs_img, dtype=np.float32))}
 
-    def _check_guidance(self, masked: np.ndarray | None, guidance: float) -> None:
+    def check_guidance(self, masked: np.ndarray | None, guidance: float) -> None:
+        """Raise unless this policy can guide and the goal-masked condition to guide with is given."""
         if not self.can_guide:
             raise ValueError(f"guidance={guidance}: classifier-free guidance needs a DDPM policy that can mask its goal "
                              f"(strnet, nomad); the {self.arch} policy is not one")
@@ -113,7 +114,7 @@ class TorchBackend:
         `guidance` other than 1 guides the denoiser with `masked` (1, D'), the goal-masked condition of
         the same context (classifier-free guidance, `strnet.models.diffusion.guided_noise`)."""
         if guidance != 1:
-            self._check_guidance(masked, guidance)
+            self.check_guidance(masked, guidance)
             return self._out(self.sampler.sample(self._in(cond), num_samples, generator, masked=self._in(masked),
                                                  guidance=guidance))
         if self.sampler is None:  # a regression policy: one predicted trajectory
@@ -126,7 +127,7 @@ class TorchBackend:
         with self.torch.no_grad():
             if guidance == 1:
                 return self._out(self.policy.sample_from_cond(self._in(cond), num_samples, generator, **self._frames(obs_img)))[0]
-            self._check_guidance(masked, guidance)
+            self.check_guidance(masked, guidance)
             from strnet.models.diffusion import guided_noise
 
             policy, masked_cond = self.policy, self._in(masked)

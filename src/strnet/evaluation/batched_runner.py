@@ -207,9 +207,9 @@ class CallBatcher:
         all calls are one batched UNet evaluation per diffusion step. Guided calls (all of a group share
         the guidance) add the rows of their goal-masked conditions to the same evaluation.
         """
-        from strnet.models.diffusion import guided_noise
-
         import torch
+
+        from strnet.models.diffusion import guided_noise
 
         backend = self.backend
         policy, unet = backend.policy, backend.sampler.unet
@@ -223,7 +223,7 @@ class CallBatcher:
                 raise ValueError(f"batched sampling: every condition must be (1, D), got {[tuple(c.shape) for c in conds]}")
             if guidance != 1:
                 for call in calls:
-                    backend._check_guidance(call[4], guidance)
+                    backend.check_guidance(call[4], guidance)
                 conds = conds + [torch.from_numpy(np.ascontiguousarray(c[4])).to(device) for c in calls]
             timesteps = scheduler.timesteps.to(device)
             biases = [unet.film_biases(timesteps, c.expand(len(timesteps), -1)) for c in conds]  # per row block [(T, C)]
