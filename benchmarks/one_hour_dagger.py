@@ -19,9 +19,11 @@ wall time; OUT/logs holds their output. The last run folder is the policy to ben
     .venv/bin/strnet bench --policy runs/hour_dagger/train_2 --task basic --image-size 32 32 --out bench/hour_dagger
 
 --data is the folder of `strnet sim generate` (the README's 3,000-scene command). --node-pairs adds each
-round's node pairs (`strnet.data.node_pairs`) to the fine-tunes as datasets of their own. --steps sets each
-stage's `max_steps` (its cosine schedule ends there; 140-190 steps of 32 per minute were measured on
-both cores of the 2-core machine), --minutes its `max_minutes`, whichever comes first ends the stage.
+round's node pairs (`strnet.data.node_pairs`) to the fine-tunes as datasets of their own. --minutes sets
+each stage's `max_minutes` and --steps its `max_steps`, whichever comes first ends the stage; the presets'
+lr decays over the stage's minutes (`schedule_over: minutes`). The chains of docs/cpu_recipe.md ran
+before that, with the cosine over --steps (140-190 steps of 32 per minute were measured on both cores of
+the 2-core machine): `--set schedule_over=steps` reproduces them.
 """
 
 from __future__ import annotations

@@ -63,6 +63,10 @@ def test_schedule_warms_up_linearly_then_follows_a_cosine():
     assert all(a >= b for a, b in zip(factors[warmup:], factors[warmup + 1:]))
     assert lr_factor(total, total, warmup, "cosine", 0.1) == pytest.approx(0.1)
     assert lr_factor(50, total, warmup, "constant", 0.0) == 1.0
+    # A run scheduled over its time budget: the cosine follows the share of the budget spent, not the step.
+    assert lr_factor(55, total, warmup, "cosine", 0.1, progress=0.5) == pytest.approx(0.1 + 0.9 * 0.5)
+    assert lr_factor(5, total, warmup, "cosine", 0.1, progress=0.9) == pytest.approx(0.6)  # warm-up is counted in steps
+    assert lr_factor(99, total, warmup, "cosine", 0.1, progress=0.0) == pytest.approx(1.0)
 
 
 def test_ema_matches_diffusers_ema_model():

@@ -57,6 +57,7 @@ RESUMABLE_OVERRIDES = {
 }
 OPTIMIZERS = ("adamw", "adam")
 SCHEDULERS = ("cosine", "constant", "step")
+SCHEDULE_CLOCKS = ("steps", "minutes")
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
 
 
@@ -87,7 +88,9 @@ class TrainConfig:
     `goal_mask_prob=None` means the architecture's default (0.5 for the diffusion policies, 0 for ViNT,
     which cannot mask its goal). The run and its schedule span `max_steps` steps when given, else
     `epochs` epochs; `max_minutes` ends an invocation early (with a checkpoint) when its wall-clock
-    budget is spent, without changing the schedule.
+    budget is spent, without changing the schedule. With `schedule_over: minutes` the schedule spans
+    the `max_minutes` of training instead (the lr decays over the run's wall-clock budget, whatever
+    number of steps fits in it), and the budget is the run's, counted across resumed invocations.
     """
 
     batch_size: int = 256
@@ -107,6 +110,9 @@ class TrainConfig:
     warmup: bool = True
     warmup_epochs: float = 4
     min_lr: float = 0.0
+    # What the schedule's decay spans: "steps" (the run's steps, as the reference) or "minutes" (the
+    # run's `max_minutes` of training time, for runs bounded by time).
+    schedule_over: str = "steps"
     seed: int = 0
     num_workers: int = 4
     alpha: float = 1e-4
@@ -178,6 +184,8 @@ class TrainConfig:
         self.warmup = _boolean("warmup", self.warmup)
         self.warmup_epochs = _number("warmup_epochs", self.warmup_epochs, minimum=0.0)
         self.min_lr = _number("min_lr", self.min_lr, minimum=0.0, maximum=self.lr)
+        if self.schedule_over not in SCHEDULE_CLOCKS:
+            _fail("schedule_over", self.schedule_over, f"one of {SCHEDULE_CLOCKS}")
         self.seed = _integer("seed", self.seed, 0)
         self.num_workers = _integer("num_workers", self.num_workers, 0)
         self.alpha = _number("alpha", self.alpha, minimum=0.0, maximum=1.0)
@@ -202,6 +210,8 @@ class TrainConfig:
             self.max_steps = _integer("max_steps", self.max_steps, 1)
         if self.max_minutes is not None:
             self.max_minutes = _number("max_minutes", self.max_minutes, minimum=0.0)
+        if self.schedule_over == "minutes" and not self.max_minutes:
+            _fail("max_minutes", self.max_minutes, "a positive budget in minutes when schedule_over is minutes")
         self.ema_power = _number("ema_power", self.ema_power, minimum=0.0)
         self.ema_max_decay = _number("ema_max_decay", self.ema_max_decay, minimum=0.0, maximum=1.0)
         if self.precision not in PRECISIONS:

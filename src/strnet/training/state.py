@@ -19,6 +19,7 @@ from torch import nn
 
 from strnet.training import checkpoint as ckpt
 from strnet.training.ema import EMA
+from strnet.training.optim import RunClock
 from strnet.training.rng import capture_rng_state, restore_rng_state
 
 
@@ -37,6 +38,7 @@ class TrainState:
     steps_per_epoch: int
     seed: int
     aux: nn.Module | None = None  # the objective's training-only module (the action probe), saved with the run state
+    clock: RunClock | None = None  # the training time spent, for a run scheduled over minutes
 
     def save(self, run_dir: Path, step: int, ctx, config, keep: int) -> None:
         """Write checkpoint `step` (a collective: every rank calls it; rank 0 writes)."""
@@ -53,6 +55,8 @@ class TrainState:
             }
             if self.aux is not None:
                 state["aux"] = self.aux.state_dict()
+            if self.clock is not None:
+                state["elapsed_s"] = self.clock.elapsed_s
             ckpt.save_checkpoint(
                 run_dir, step, self.policy.state_dict(), self.ema.state_dict() if self.ema is not None else None, state,
                 config.to_yaml(), self.policy.config.to_dict(), keep=keep,
@@ -78,6 +82,11 @@ class TrainState:
             self.aux.load_state_dict(state["aux"])
         if self.ema is not None:
             self.ema.load_state_dict(saved["ema"] if saved["ema"] is not None else saved["model"], state["ema_updates"])
+        if self.clock is not None:
+            if "elapsed_s" not in state:
+                raise ValueError(f"{saved['folder']}: written by a run scheduled over steps, but this run sets "
+                                 "schedule_over: minutes; an exact resume needs the same schedule")
+            self.clock.elapsed_s = float(state["elapsed_s"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
         self.scaler.load_state_dict(state["scaler"])

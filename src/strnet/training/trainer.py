@@ -48,7 +48,7 @@ from strnet.training.fast_step import apply_fast_step, eval_copy, resolve
 from strnet.training.loggers import RunLogger
 from strnet.training.objectives import TrainingStep, build_objective
 from strnet.training.offline_metrics import batch_to_device, evaluate
-from strnet.training.optim import build_optimizer, build_scheduler
+from strnet.training.optim import RunClock, build_optimizer, build_scheduler
 from strnet.training.rng import seed_everything
 from strnet.training.state import TrainState
 from strnet.training.epoch_sampler import DistributedEpochSampler
@@ -84,9 +84,10 @@ class TrainingProgress:
     """The progress bar: steps of the run, or, for a time-bounded run (`max_minutes`), seconds of
     its budget with the step count beside them (the planned step total is meaningless there)."""
 
-    def __init__(self, tqdm, total_steps: int, step: int, max_minutes: float | None, disable: bool, desc: str) -> None:
+    def __init__(self, tqdm, total_steps: int, step: int, max_minutes: float | None, disable: bool, desc: str,
+                 spent_s: float = 0.0) -> None:
         self.budget_s = None if max_minutes is None else 60.0 * max_minutes
-        self.start = time.monotonic()
+        self.start = time.monotonic() - spent_s  # spent_s: the budget a resumed run scheduled over minutes has used
         if self.budget_s is None:
             self.bar = tqdm(total=total_steps, initial=step, disable=disable, dynamic_ncols=True, desc=desc)
         else:
@@ -405,11 +406,12 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
     ema = EMA(policy, tc.ema_power, tc.ema_max_decay) if tc.ema else None
     eval_policy = eval_copy(policy) if ctx.is_main else None
     optimizer = build_optimizer(step_module, tc)  # the policy's parameters, then the objective's own (if any)
-    scheduler = build_scheduler(optimizer, tc, steps_per_epoch, total_steps)
+    clock = RunClock(60.0 * tc.max_minutes) if tc.schedule_over == "minutes" else None
+    scheduler = build_scheduler(optimizer, tc, steps_per_epoch, total_steps, clock)
     scaler = torch.amp.GradScaler("cuda", enabled=dtype == torch.float16)
     state = TrainState(policy, ema, optimizer, scheduler, scaler, torch.Generator().manual_seed(tc.seed),
                        dataset_size=len(train_set), batch_size=tc.batch_size, steps_per_epoch=steps_per_epoch, seed=tc.seed,
-                       aux=step_module.aux)
+                       aux=step_module.aux, clock=clock)
 
     # ---- resume
     step = state.restore(run_dir, ctx, say) if resume else 0
@@ -425,10 +427,15 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
     evaluation = EvalCopy(config, ctx, state, eval_policy, val_sets, sampler.local_batch_size, dtype, logger, run_dir, say)
 
     # ---- the loop
-    bar = TrainingProgress(tqdm, total_steps, step, tc.max_minutes, disable=not (ctx.is_main and tc.progress_bar), desc=config.arch)
+    spent_s = clock.elapsed_s if clock is not None else 0.0
+    bar = TrainingProgress(tqdm, total_steps, step, tc.max_minutes, disable=not (ctx.is_main and tc.progress_bar), desc=config.arch,
+                           spent_s=spent_s)
     window: dict[str, torch.Tensor] = defaultdict(functools.partial(torch.zeros, (), device=device))
     window_steps, window_time, data_time = 0, time.perf_counter(), 0.0
-    deadline = time.monotonic() + 60.0 * tc.max_minutes if tc.max_minutes is not None else None
+    invocation_start = time.monotonic()
+    deadline = invocation_start + 60.0 * tc.max_minutes - spent_s if tc.max_minutes is not None else None
+    if clock is not None and clock.spent():
+        stop_step = step  # the run's budget was spent before this invocation
     if tc.eval_at_start and step == 0:
         evaluation.validate(step)
         window_time = time.perf_counter()
@@ -450,9 +457,15 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
                     window[key] = window[key] + value.detach().float()
                 window_steps += 1
 
-                # max_minutes: every rank stops at the same step when any one of them is out of time.
-                if deadline is not None and bool(ctx.all_reduce_sum(torch.tensor([float(time.monotonic() > deadline)])) > 0):
-                    stop_step = step
+                # max_minutes: every rank stops at the same step when any one of them is out of time. A run
+                # scheduled over minutes also advances its clock by the ranks' mean time, the same everywhere.
+                if deadline is not None:
+                    now = time.monotonic()
+                    over, mean_s = ctx.all_reduce_sum(torch.tensor([float(now > deadline), spent_s + now - invocation_start])).tolist()
+                    if clock is not None:
+                        clock.elapsed_s = mean_s / ctx.world_size
+                    if over > 0:
+                        stop_step = step
                 last = step >= stop_step
                 if tc.print_log_freq and (step % tc.print_log_freq == 0 or last):
                     # Each rank's loss is its share of the global loss: the global value is their mean.

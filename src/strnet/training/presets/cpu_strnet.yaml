@@ -30,6 +30,9 @@ max_minutes: 60
 lr: 3.0e-4              # 1e-3 kept the distance ranking near 0; 3e-4 reached a test rank correlation of 0.4
 optimizer: adamw
 scheduler: cosine
+# The cosine spans the training minutes (max_minutes), not epochs: a run bounded by time otherwise
+# ends with the lr still at its peak.
+schedule_over: minutes
 warmup: true
 warmup_epochs: 0.1
 ema_power: 0.5
