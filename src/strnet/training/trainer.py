@@ -461,9 +461,9 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
                 # scheduled over minutes also advances its clock by the ranks' mean time, the same everywhere.
                 if deadline is not None:
                     now = time.monotonic()
-                    over, mean_s = ctx.all_reduce_sum(torch.tensor([float(now > deadline), spent_s + now - invocation_start])).tolist()
+                    over, summed_s = ctx.all_reduce_sum(torch.tensor([float(now > deadline), spent_s + now - invocation_start])).tolist()
                     if clock is not None:
-                        clock.elapsed_s = mean_s / ctx.world_size
+                        clock.elapsed_s = summed_s / ctx.world_size
                     if over > 0:
                         stop_step = step
                 last = step >= stop_step
