@@ -1,8 +1,13 @@
 """A run bounded by time can decay its lr over its budget (`schedule_over: minutes`): the lr falls from
 its peak towards `min_lr` as the minutes are spent, whatever number of steps fits in them, and a
-resumed run continues the clock from its checkpoint instead of starting the budget again."""
+resumed run continues the clock from its checkpoint instead of starting the budget again.
+
+The trainer's clock (time.monotonic) is replaced by one that advances a fixed amount per reading, so
+the schedule does not depend on how loaded the machine running the test is."""
 
 from __future__ import annotations
+
+import time
 
 import pytest
 from helpers.training import tiny_config, write_tiny_dataset
@@ -12,14 +17,25 @@ from strnet.training.config import RunConfig
 from strnet.training.loggers import read_metrics
 from strnet.training.trainer import train
 
-BUDGET_MIN = 0.1  # 6 s of training
+BUDGET_MIN = 0.1  # 6 s of training on the test's clock
+TICK_S = 0.05  # the test clock's advance per reading (the trainer reads it twice per step)
+
+
+class SteppingClock:
+    def __init__(self) -> None:
+        self.now = 1000.0
+
+    def __call__(self) -> float:
+        self.now += TICK_S
+        return self.now
 
 
 def _lrs(run):
     return [row["value"] for row in read_metrics(run) if row["split"] == "train" and row["metric"] == "lr"]
 
 
-def test_lr_decays_over_the_time_budget_and_a_resume_continues_the_clock(tmp_path):
+def test_lr_decays_over_the_time_budget_and_a_resume_continues_the_clock(tmp_path, monkeypatch):
+    monkeypatch.setattr(time, "monotonic", SteppingClock())
     data = write_tiny_dataset(tmp_path, num_trajectories=5, length=16, train_frac=0.6)
     mapping = tiny_config("nomad", data, epochs=10_000, warmup=False, max_minutes=BUDGET_MIN, schedule_over="minutes")
     run = train(RunConfig.from_mapping(mapping), run_dir=tmp_path / "run", stop_after=5)
@@ -28,12 +44,12 @@ def test_lr_decays_over_the_time_budget_and_a_resume_continues_the_clock(tmp_pat
 
     train(RunConfig.from_mapping(mapping), run_dir=run, resume=True)
     state = ckpt.load_checkpoint(run)["state"]
-    assert state["elapsed_s"] == pytest.approx(60 * BUDGET_MIN, abs=2.0)  # the run's budget, not the invocation's
+    assert state["elapsed_s"] == pytest.approx(60 * BUDGET_MIN, abs=3 * TICK_S)  # the run's budget, not the invocation's
     lrs = _lrs(run)
-    assert len(lrs) == state["step"] > 10  # steps of the tiny model are short: many fit in the budget
+    assert len(lrs) == state["step"] == pytest.approx(60 * BUDGET_MIN / (2 * TICK_S), abs=2)
     assert lrs[0] == pytest.approx(1e-3, rel=0.05)
     assert all(a >= b for a, b in zip(lrs, lrs[1:]))  # falls monotonically, across the resume too
-    assert lrs[-1] < 0.05 * lrs[0]
+    assert lrs[-1] < 0.01 * lrs[0]  # set from the clock a step before the budget's end
 
     # A run whose budget is spent trains no further step.
     train(RunConfig.from_mapping(mapping), run_dir=run, resume=True)
