@@ -182,7 +182,7 @@ def test_aux_action_weight_adds_a_probe_regression_of_x0(dataset):
         from strnet.models import diffusion
 
         x0 = diffusion.normalize_deltas(diffusion.waypoints_to_deltas(batch["actions"][..., :2].float()), policy.action_min, policy.action_max)
-        per_sample = ((objective.aux(cond) - x0) ** 2).mean(dim=(1, 2))
+        per_sample = ((objective.aux.action(cond) - x0) ** 2).mean(dim=(1, 2))
         mask = batch["action_mask"].float()
         expected = (per_sample * mask).mean() / (mask.mean() + 1e-2)
     assert torch.allclose(out["aux_loss"], expected, atol=1e-6)
@@ -195,3 +195,49 @@ def test_aux_action_weight_is_for_diffusion_policies(dataset):
         build_objective(RunConfig.from_mapping(tiny_config("vint", dataset, aux_action_weight=0.5)))
     with pytest.raises(ValueError, match="aux_action_weight"):
         RunConfig.from_mapping(tiny_config("nomad", dataset, aux_action_weight=-1))
+    with pytest.raises(ValueError, match="aux_goal_weight=0.5 applies to diffusion policies"):
+        build_objective(RunConfig.from_mapping(tiny_config("vint", dataset, aux_goal_weight=0.5)))
+    with pytest.raises(ValueError, match="aux_goal_weight"):
+        RunConfig.from_mapping(tiny_config("nomad", dataset, aux_goal_weight=-1))
+
+
+def test_aux_goal_weight_adds_a_probe_regression_of_the_goal_position(dataset):
+    """`aux_goal_weight: w` adds w x the MSE of a training-only head's goal position (goal_pos / max_dist_cat)
+    from the condition, over the samples whose goal is neither masked nor a negative."""
+    base = RunConfig.from_mapping(tiny_config("strnet", dataset, alpha=0.25))
+    config = RunConfig.from_mapping(tiny_config("strnet", dataset, alpha=0.25, aux_goal_weight=0.5))
+    plain, objective = build_objective(base), build_objective(config)
+    assert objective.aux.action is None and objective.aux.goal is not None
+    torch.manual_seed(0)
+    policy = build_policy_from_config(config.policy).eval()
+    data = build_datasets(config.datasets, config.sampling, "train")
+    keys = ("obs_image", "goal_image", "actions", "distance", "action_mask", "goal_pos", "goal_is_negative")
+    batch = {k: torch.stack([data[i][k] for i in range(8)]) for k in keys}
+    batch["goal_is_negative"][0] = True  # at least one negative, and one masked positive below
+    draws = objective.draw(torch.Generator().manual_seed(0), 8)
+    draws["goal_mask"][:] = torch.tensor([0, 1, 0, 0, 0, 0, 0, 0], dtype=torch.float32)
+    weights = objective.weights(batch, draws)
+    assert weights["goal"].tolist() == [0, 0, 1, 1, 1, 1, 1, 1]
+    means = {k: v.mean() for k, v in weights.items()}
+    with torch.no_grad():
+        out, reference = objective(policy, batch, draws, means), plain(policy, batch, draws, means)
+        cond = policy.encode(batch["obs_image"], batch["goal_image"], draws["goal_mask"])
+        target = batch["goal_pos"] / config.sampling.max_dist_cat
+        per_sample = ((objective.aux.goal(cond) - target) ** 2).mean(dim=1)
+        expected = (per_sample * weights["goal"]).mean() / (weights["goal"].mean() + 1e-2)
+    assert batch["goal_pos"][2:].abs().sum() > 0  # real targets, not zeros
+    assert torch.allclose(out["aux_goal_loss"], expected, atol=1e-6)
+    assert torch.allclose(out["loss"], reference["loss"] + 0.5 * expected, atol=1e-6)
+    assert "aux_goal_loss" not in reference
+
+
+def test_probes_load_the_action_probe_of_earlier_run_states(dataset):
+    """Run states written before the goal probe hold the action probe's tensors without a prefix."""
+    from strnet.training.objectives import ActionProbe
+
+    config = RunConfig.from_mapping(tiny_config("nomad", dataset, aux_action_weight=0.5))
+    objective = build_objective(config)
+    earlier = ActionProbe(config.policy.encoding_size, config.policy.len_traj_pred)
+    objective.aux.load_state_dict(earlier.state_dict())
+    for key, value in earlier.state_dict().items():
+        assert objective.aux.action.state_dict()[key].equal(value), key

@@ -2,7 +2,8 @@
 
 The run crosses an epoch boundary and resumes mid-epoch with dropout on, so the checkpoint must
 carry the sampler position, the per-sample draw generator, the global RNG (dropout), the optimiser,
-the schedule, the EMA and the objective's own module (the action probe of `aux_action_weight`).
+the schedule, the EMA and the objective's own modules (the probes of `aux_action_weight` and
+`aux_goal_weight`).
 A run stopped by SIGTERM mid-epoch saves the step it reached and resumes from it.
 """
 
@@ -30,7 +31,7 @@ def test_resume_is_exact(tmp_path):
     steps = 8
     config = write_yaml(tmp_path / "nomad.yaml", tiny_config(
         "nomad", data, max_steps=steps, checkpoint_every=4, keep_checkpoints=3, image_log_freq=4, num_images_log=2,
-        aux_action_weight=0.5))
+        aux_action_weight=0.5, aux_goal_weight=0.5))
     # Every run is a fresh `strnet train` process: CPU float results depend on the thread setup
     # (denormal flushing is per thread), which is the same for processes started the same way.
     straight, resumed = tmp_path / "straight", tmp_path / "resumed"

@@ -122,6 +122,9 @@ class TrainConfig:
     # Diffusion policies: weight of a training-only regression of the clean action deltas from the
     # condition vector (0: off, the reference). Its small head is not part of the policy.
     aux_action_weight: float = 0.0
+    # Diffusion policies: weight of a training-only regression of the goal's position in the robot's
+    # frame (`goal_pos`, divided by max_dist_cat) from the goal-conditioned condition (0: off, the reference).
+    aux_goal_weight: float = 0.0
     # Where the distance head's output starts: "auto" is the middle of the distance label range, a
     # number is that many categories, "none" keeps PyTorch's default (near 0, as the reference).
     distance_bias_init: float | str = "auto"
@@ -191,6 +194,7 @@ class TrainConfig:
         self.alpha = _number("alpha", self.alpha, minimum=0.0, maximum=1.0)
         self.noise_draws = _integer("noise_draws", self.noise_draws, 1)
         self.aux_action_weight = _number("aux_action_weight", self.aux_action_weight, minimum=0.0)
+        self.aux_goal_weight = _number("aux_goal_weight", self.aux_goal_weight, minimum=0.0)
         if self.goal_mask_prob is not None:
             self.goal_mask_prob = _number("goal_mask_prob", self.goal_mask_prob, minimum=0.0, maximum=1.0)
         if self.distance_bias_init not in ("auto", "none"):

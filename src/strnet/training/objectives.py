@@ -11,6 +11,11 @@ Diffusion policies (STRNet, NoMaD; docs/design.md, "Training recipe"):
     aux = mean_i(||probe(cond_i) - x0_i||^2 / (L*2) * action_mask_i) / (mean(action_mask) + 1e-2)
   The denoiser sees the condition's effect on x0 through unit-variance noise; the probe gives the
   encoder the goal-to-action signal directly (docs/design.md, "What still fails").
+  `aux_goal_weight` > 0 (off by default; strnet's) adds a regression of where the goal lies, the goal
+  frame's position in the current frame (`goal_pos`, in waypoint units, divided by `goal_scale`), from
+  the goal-conditioned condition, by another training-only head (`GoalProbe`):
+    goal = mean_i(||goal_probe(cond_i) - goal_pos_i / goal_scale||^2 / 2 * w_i) / (mean(w) + 1e-2)
+  with w_i = 0 for goal-masked samples and negatives (whose goal lies nowhere on the route), else 1.
   Deviation from the reference: its distance term scales the *batch-mean* MSE by the unmasked
   fraction, so goal-masked samples (for which the distance is meaningless) still train the distance
   head. We mask per sample, with the same reduction as the action term.
@@ -87,18 +92,50 @@ class ActionProbe(nn.Module):
         return self.network(cond).reshape(-1, self.len_traj_pred, 2)
 
 
+class GoalProbe(nn.Module):
+    """Training-only head: condition vector (B, D) -> the goal's scaled position in the robot's frame (B, 2)."""
+
+    def __init__(self, cond_dim: int, hidden: int = 256) -> None:
+        super().__init__()
+        self.network = nn.Sequential(nn.Linear(cond_dim, hidden), nn.SiLU(), nn.Linear(hidden, 2))
+
+    def forward(self, cond: torch.Tensor) -> torch.Tensor:
+        return self.network(cond)
+
+
+class Probes(nn.Module):
+    """The training-only heads of an objective (either may be None), saved with the run state."""
+
+    def __init__(self, action: ActionProbe | None, goal: GoalProbe | None) -> None:
+        super().__init__()
+        self.action = action
+        self.goal = goal
+
+    def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
+        # Run states written before the goal probe hold the action probe's tensors unprefixed.
+        if state_dict and all(key.startswith("network.") for key in state_dict):
+            state_dict = {f"action.{key}": value for key, value in state_dict.items()}
+        return super().load_state_dict(state_dict, strict=strict, assign=assign)
+
+
 class DiffusionObjective(Objective):
     def __init__(self, alpha: float, goal_mask_prob: float, num_train_timesteps: int, len_traj_pred: int,
-                 noise_draws: int = 1, aux_action_weight: float = 0.0, cond_dim: int | None = None) -> None:
+                 noise_draws: int = 1, aux_action_weight: float = 0.0, cond_dim: int | None = None,
+                 aux_goal_weight: float = 0.0, goal_scale: float = 1.0) -> None:
         self.alpha = alpha
         self.goal_mask_prob = goal_mask_prob
         self.num_train_timesteps = num_train_timesteps
         self.len_traj_pred = len_traj_pred
         self.noise_draws = noise_draws
         self.aux_action_weight = aux_action_weight
-        if aux_action_weight > 0 and cond_dim is None:
-            raise ValueError("DiffusionObjective: aux_action_weight > 0 needs the condition's size (cond_dim)")
-        self.aux = ActionProbe(cond_dim, len_traj_pred) if aux_action_weight > 0 else None
+        self.aux_goal_weight = aux_goal_weight
+        self.goal_scale = goal_scale
+        if (aux_action_weight > 0 or aux_goal_weight > 0) and cond_dim is None:
+            raise ValueError("DiffusionObjective: aux_action_weight or aux_goal_weight > 0 needs the condition's size (cond_dim)")
+        self.aux = None
+        if aux_action_weight > 0 or aux_goal_weight > 0:
+            self.aux = Probes(ActionProbe(cond_dim, len_traj_pred) if aux_action_weight > 0 else None,
+                              GoalProbe(cond_dim) if aux_goal_weight > 0 else None)
 
     def draw(self, generator: torch.Generator, batch_size: int) -> dict[str, torch.Tensor]:
         draws = (self.noise_draws,) if self.noise_draws > 1 else ()
@@ -109,7 +146,10 @@ class DiffusionObjective(Objective):
         }
 
     def weights(self, batch, draws):
-        return {"action": batch["action_mask"].float(), "distance": 1.0 - draws["goal_mask"]}
+        weights = {"action": batch["action_mask"].float(), "distance": 1.0 - draws["goal_mask"]}
+        if self.aux_goal_weight > 0:
+            weights["goal"] = (1.0 - draws["goal_mask"]) * (~batch["goal_is_negative"]).float()
+        return weights
 
     def __call__(self, policy, batch, draws, weight_means):
         cond = policy.encode(batch["obs_image"], batch["goal_image"], draws["goal_mask"])
@@ -132,12 +172,19 @@ class DiffusionObjective(Objective):
         loss = self.alpha * distance_loss + (1.0 - self.alpha) * diffusion_loss
         out = {"diffusion_loss": diffusion_loss.detach(), "dist_loss": distance_loss.detach(),
                "cond_spread": condition_spread(cond.detach())}
-        if self.aux is not None:
+        if self.aux is not None and self.aux.action is not None:
             first = clean[:: self.noise_draws] if self.noise_draws > 1 else clean  # one copy per sample
-            aux_error = F.mse_loss(self.aux(cond).float(), first, reduction="none").mean(dim=(1, 2))
+            aux_error = F.mse_loss(self.aux.action(cond).float(), first, reduction="none").mean(dim=(1, 2))
             aux_loss = masked_mean(aux_error, batch["action_mask"].float(), weight_means["action"])
             loss = loss + self.aux_action_weight * aux_loss
             out["aux_loss"] = aux_loss.detach()
+        if self.aux is not None and self.aux.goal is not None:
+            target = batch["goal_pos"].float() / self.goal_scale
+            goal_error = F.mse_loss(self.aux.goal(cond).float(), target, reduction="none").mean(dim=1)
+            goal_weight = (1.0 - draws["goal_mask"]) * (~batch["goal_is_negative"]).float()
+            goal_loss = masked_mean(goal_error, goal_weight, weight_means["goal"])
+            loss = loss + self.aux_goal_weight * goal_loss
+            out["aux_goal_loss"] = goal_loss.detach()
         return {"loss": loss, **out}
 
 
@@ -286,6 +333,8 @@ def _diffusion(config: Any) -> DiffusionObjective:
         noise_draws=config.train.noise_draws,
         aux_action_weight=config.train.aux_action_weight,
         cond_dim=config.policy.encoding_size,
+        aux_goal_weight=config.train.aux_goal_weight,
+        goal_scale=float(config.sampling.max_dist_cat),
     )
 
 
@@ -299,9 +348,11 @@ OBJECTIVES.register("cvae_prior")(lambda config: CVAEPriorObjective(config.polic
 def build_objective(config: Any) -> Objective:
     """The objective a `RunConfig`'s policy declares (`config.policy.capabilities.objective`)."""
     objective = config.policy.capabilities.objective
-    if config.train.aux_action_weight > 0 and objective != "diffusion":
-        raise ValueError(f"aux_action_weight={config.train.aux_action_weight} applies to diffusion policies (STRNet, NoMaD); "
-                         f"this policy trains with the {objective!r} objective")
+    for key in ("aux_action_weight", "aux_goal_weight"):
+        weight = getattr(config.train, key)
+        if weight > 0 and objective != "diffusion":
+            raise ValueError(f"{key}={weight} applies to diffusion policies (STRNet, NoMaD); "
+                             f"this policy trains with the {objective!r} objective")
     return OBJECTIVES.build(objective, config)
 
 
@@ -312,7 +363,7 @@ class TrainingStep(nn.Module):
         super().__init__()
         self.policy = policy
         self.objective = objective
-        # An objective's own trained module (the action probe), registered so that DDP syncs its gradients.
+        # An objective's own trained modules (its probes), registered so that DDP syncs its gradients.
         self.aux = getattr(objective, "aux", None)
 
     def forward(self, batch: dict[str, torch.Tensor], draws: dict[str, torch.Tensor],

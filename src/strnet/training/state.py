@@ -37,7 +37,7 @@ class TrainState:
     batch_size: int  # global batch size
     steps_per_epoch: int
     seed: int
-    aux: nn.Module | None = None  # the objective's training-only module (the action probe), saved with the run state
+    aux: nn.Module | None = None  # the objective's training-only heads (its probes), saved with the run state
     clock: RunClock | None = None  # the training time spent, for a run scheduled over minutes
 
     def save(self, run_dir: Path, step: int, ctx, config, keep: int) -> None:
@@ -77,7 +77,7 @@ class TrainState:
         self.policy.load_state_dict(saved["model"])
         if self.aux is not None:
             if "aux" not in state:
-                raise ValueError(f"{saved['folder']}: written without aux_action_weight, which this run sets; "
+                raise ValueError(f"{saved['folder']}: written without the probes of aux_action_weight / aux_goal_weight, which this run sets; "
                                  "an exact resume needs the same objective")
             self.aux.load_state_dict(state["aux"])
         if self.ema is not None:
