@@ -118,6 +118,11 @@ class Probes(nn.Module):
         return super().load_state_dict(state_dict, strict=strict, assign=assign)
 
 
+def goal_probe_weight(batch: dict[str, torch.Tensor], draws: dict[str, torch.Tensor]) -> torch.Tensor:
+    """1 for the samples whose goal position the goal probe learns (goal seen, not a negative), else 0."""
+    return (1.0 - draws["goal_mask"]) * (~batch["goal_is_negative"]).float()
+
+
 class DiffusionObjective(Objective):
     def __init__(self, alpha: float, goal_mask_prob: float, num_train_timesteps: int, len_traj_pred: int,
                  noise_draws: int = 1, aux_action_weight: float = 0.0, cond_dim: int | None = None,
@@ -148,7 +153,7 @@ class DiffusionObjective(Objective):
     def weights(self, batch, draws):
         weights = {"action": batch["action_mask"].float(), "distance": 1.0 - draws["goal_mask"]}
         if self.aux_goal_weight > 0:
-            weights["goal"] = (1.0 - draws["goal_mask"]) * (~batch["goal_is_negative"]).float()
+            weights["goal"] = goal_probe_weight(batch, draws)
         return weights
 
     def __call__(self, policy, batch, draws, weight_means):
@@ -181,8 +186,7 @@ class DiffusionObjective(Objective):
         if self.aux is not None and self.aux.goal is not None:
             target = batch["goal_pos"].float() / self.goal_scale
             goal_error = F.mse_loss(self.aux.goal(cond).float(), target, reduction="none").mean(dim=1)
-            goal_weight = (1.0 - draws["goal_mask"]) * (~batch["goal_is_negative"]).float()
-            goal_loss = masked_mean(goal_error, goal_weight, weight_means["goal"])
+            goal_loss = masked_mean(goal_error, goal_probe_weight(batch, draws), weight_means["goal"])
             loss = loss + self.aux_goal_weight * goal_loss
             out["aux_goal_loss"] = goal_loss.detach()
         return {"loss": loss, **out}
