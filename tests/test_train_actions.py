@@ -22,7 +22,10 @@ from strnet.training.objectives import TrainingStep, build_objective
 from strnet.training.optim import build_optimizer
 from strnet.training.trainer import initial_distance_bias
 
-STEPS = 100  # measured: end-point R^2 -0.50 with the recipe's range, -1.43 with the reference's (gap 0.93)
+# Measured at 200 steps, one thread: end-point R^2 0.52 with the recipe's range against -0.10 with the
+# reference's (gap 0.62; with the models' seed 1 and 2: 0.39 and 0.52). At 100 steps the gap depends on
+# the CPU: 0.93 on one machine, none on another (-0.43 / -0.42), both runs still near their start.
+STEPS = 200
 
 
 @pytest.fixture(scope="module")
