@@ -11,7 +11,7 @@ steps, collisions; path length, SPL and final distance within 1e-5) and, separat
 all (batched kernels round differently, so poses may differ in their last digits).
 
 The policy is a checkpoint (`--policy RUN`) or, by default, an untrained policy with the CPU preset's
-architecture (32 x 32 images, convnet-small trunk, STRNet with one block): the time per control step
+architecture (32 x 32 images, convnet-small-2x2 trunk, STRNet with one block): the time per control step
 does not depend on the weights, but episode lengths do, so compare runs of the same policy.
 
     nice -n 19 .venv/bin/python benchmarks/bench_episodes.py [--policy RUN] [--arch strnet] \
@@ -38,7 +38,7 @@ def build_preset_policy(arch: str, image_size: int):
     import strnet
 
     torch.manual_seed(0)
-    return strnet.build_policy(arch, image_size=[image_size, image_size], context_size=3, obs_encoder="convnet-small",
+    return strnet.build_policy(arch, image_size=[image_size, image_size], context_size=3, obs_encoder="convnet-small-2x2",
                                trunk_norm="batch", **PRESET_ARCHS.get(arch, {})).eval()
 
 
@@ -109,7 +109,8 @@ def main() -> int:
 
         torch.set_num_threads(args.batched_threads)
         start = time.perf_counter()
-        agents, _, batcher = build_agents("policy", args.batch_episodes, num_samples=args.num_samples, policy=policy)
+        agents, _, batcher = build_agents("policy", args.batch_episodes, policy=policy,
+                                          navigation=NavigationConfig(num_samples=args.num_samples))
         batched = run_tasks_batched(agents, tasks, config, batcher=batcher, progress=False)
         elapsed = time.perf_counter() - start
         bat_time += elapsed
