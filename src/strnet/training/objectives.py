@@ -135,10 +135,10 @@ class DiffusionObjective(Objective):
         self.aux_action_weight = aux_action_weight
         self.aux_goal_weight = aux_goal_weight
         self.goal_scale = goal_scale
-        if (aux_action_weight > 0 or aux_goal_weight > 0) and cond_dim is None:
-            raise ValueError("DiffusionObjective: aux_action_weight or aux_goal_weight > 0 needs the condition's size (cond_dim)")
         self.aux = None
         if aux_action_weight > 0 or aux_goal_weight > 0:
+            if cond_dim is None:
+                raise ValueError("DiffusionObjective: aux_action_weight or aux_goal_weight > 0 needs the condition's size (cond_dim)")
             self.aux = Probes(ActionProbe(cond_dim, len_traj_pred) if aux_action_weight > 0 else None,
                               GoalProbe(cond_dim) if aux_goal_weight > 0 else None)
 
