@@ -139,3 +139,20 @@ def test_call_batcher_answers_as_the_backend_alone():
         for a, b in zip(alone[slot][:2], together[slot][:2]):
             np.testing.assert_allclose(a, b, rtol=0, atol=1e-5)
         np.testing.assert_allclose(alone[slot][2], together[slot][2], rtol=0, atol=1e-5)
+
+
+def test_bench_episodes_benchmark_times_both_runners_on_the_same_episodes():
+    """benchmarks/bench_episodes.py runs the sequential and the batched runner on the same episode and
+    compares their records: with one live episode and one thread each they are the same."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_episodes.py"
+    result = subprocess.run([sys.executable, str(script), "--episodes", "1", "--env", "indoor", "--batch-episodes", "1",
+                             "--num-samples", "2", "--batched-threads", "1"], capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-2000:]
+    out = result.stdout
+    assert "speed-up: " in out and "sequential (threads 1): " in out
+    assert "episodes whose per-episode metrics differ (outcome, steps, collisions; lengths beyond 1e-5): 0 of 1" in out
+    assert "episodes whose records differ in any way (float rounding included): 0 of 1" in out
