@@ -22,8 +22,8 @@ sees them in that order too. Batched kernels round differently from unbatched on
 matrix-multiply libraries pick other blocking for other batch sizes: ~1e-6 relative in the encoder),
 and in a closed loop that is not harmless: `benchmarks/bench_episodes.py` found 3 of 8 full episodes of
 an untrained STRNet with different metrics (and the run 1.85x as fast on a quiet machine;
-docs/experiments.md). Known open problem; tests/test_bench_batched.py checks one live episode for exact equality and several for what
-rounding cannot change.
+docs/experiments.md). Known open problem; tests/test_bench_batched.py checks one live episode for exact
+equality and several for what rounding cannot change.
 """
 
 from __future__ import annotations
