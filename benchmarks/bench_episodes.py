@@ -10,8 +10,8 @@ times. Every episode's record is compared between the two runners: per-episode m
 steps, collisions; path length, SPL and final distance within 1e-5) and, separately, any difference at
 all (batched kernels round differently, so poses may differ in their last digits).
 
-The policy is a checkpoint (`--policy RUN`) or, by default, an untrained policy with the CPU preset's
-architecture (32 x 32 images, convnet-small-2x2 trunk, STRNet with one block): the time per control step
+The policy is a checkpoint (`--policy RUN`) or, by default, an untrained policy built from the CPU
+preset of `--arch` (cpu_strnet.yaml / cpu_nomad.yaml, at `--image-size`): the time per control step
 does not depend on the weights, but episode lengths do, so compare runs of the same policy.
 
     nice -n 19 .venv/bin/python benchmarks/bench_episodes.py [--policy RUN] [--arch strnet] \
@@ -25,21 +25,23 @@ import os
 import platform
 import time
 
-PRESET_ARCHS = {
-    "strnet": dict(gnn_layers=1, K_list=[8]),
-    "nomad": {},
-}
+PRESETS = {"strnet": "cpu_strnet.yaml", "nomad": "cpu_nomad.yaml"}
 
 
 def build_preset_policy(arch: str, image_size: int):
-    """An untrained policy with the CPU presets' architecture (cpu_strnet.yaml / cpu_nomad.yaml)."""
+    """An untrained policy built from the CPU preset of `arch` (cpu_strnet.yaml / cpu_nomad.yaml)."""
     import torch
 
-    import strnet
+    from strnet.config import policy_config_from_dict, read_yaml
+    from strnet.models.policy import build_policy_from_config
+    from strnet.training.config import resolve_config_path
 
+    if arch not in PRESETS:
+        raise SystemExit(f"--arch {arch}: no CPU preset; known: {', '.join(PRESETS)}")
+    path = resolve_config_path(PRESETS[arch])
+    raw = {**read_yaml(path), "image_size": [image_size, image_size]}
     torch.manual_seed(0)
-    return strnet.build_policy(arch, image_size=[image_size, image_size], context_size=3, obs_encoder="convnet-small-2x2",
-                               trunk_norm="batch", **PRESET_ARCHS.get(arch, {})).eval()
+    return build_policy_from_config(policy_config_from_dict(raw, source=str(path))).eval()
 
 
 def compare(sequential: list[dict], batched: list[dict]) -> tuple[list[str], list[str]]:
@@ -84,7 +86,7 @@ def main() -> int:
     from strnet.sim.env import NavSim, SimConfig
 
     if args.policy is None:
-        policy, label = build_preset_policy(args.arch, args.image_size), f"untrained {args.arch} (CPU preset architecture)"
+        policy, label = build_preset_policy(args.arch, args.image_size), f"untrained {args.arch} ({PRESETS[args.arch]})"
     else:
         from strnet.loading import load_policy
 
