@@ -177,6 +177,9 @@ def test_bench_cli_refuses_an_arrival_threshold_for_reference_agents(tmp_path, c
     rc = main(["bench", "--policy", "expert", "--lookahead", "1", "--episodes", "1", "--out", str(tmp_path / "b"),
                "--no-progress"])
     assert rc == 2 and "--lookahead applies to a learned policy" in capsys.readouterr().err
+    rc = main(["bench", "--policy", "expert", "--backtrack", "1", "--episodes", "1", "--out", str(tmp_path / "b"),
+               "--no-progress"])
+    assert rc == 2 and "--backtrack applies to a learned policy" in capsys.readouterr().err
     assert not (tmp_path / "b").exists()
 
 
@@ -202,9 +205,9 @@ def test_agent_label_names_the_options_that_are_not_the_reference():
 
     assert agent_label("runs/a", NavigationConfig()) == "a, learned localisation"
     label = agent_label("runs/a", NavigationConfig(close_threshold=float("inf"), arrival_threshold=3.0, radius=2, lookahead=1,
-                                                   waypoint_index=4))
-    assert label == ("a, learned localisation, radius 2, close threshold inf, arrival below distance 3, subgoal 1 node(s) further, "
-                     "waypoint 4 followed")
+                                                   backtrack=1, waypoint_index=4))
+    assert label == ("a, learned localisation, radius 2, close threshold inf, arrival below distance 3, at most 1 node(s) back, "
+                     "subgoal 1 node(s) further, waypoint 4 followed")
 
 
 @pytest.mark.slow
@@ -213,11 +216,11 @@ def test_bench_cli_passes_the_navigation_options(tmp_path):
     out = tmp_path / "bench"
     rc = main(["bench", "--policy", str(checkpoint), "--task", "basic", "--env", "outdoor", "--episodes", "1", "--out", str(out),
                "--image-size", "32", "32", "--num-samples", "2", "--plots", "0", "--close-threshold", "inf",
-               "--arrival-threshold", "2.5", "--lookahead", "1", "--waypoint-index", "5", "--no-progress"])
+               "--arrival-threshold", "2.5", "--backtrack", "1", "--lookahead", "1", "--waypoint-index", "5", "--no-progress"])
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["title"].endswith("learned localisation, close threshold inf, arrival below distance 2.5, subgoal 1 node(s) "
-                                     "further, waypoint 5 followed")
+    assert summary["title"].endswith("learned localisation, close threshold inf, arrival below distance 2.5, at most 1 node(s) "
+                                     "back, subgoal 1 node(s) further, waypoint 5 followed")
     assert len((out / "episodes.jsonl").read_text().splitlines()) == 1
 
 

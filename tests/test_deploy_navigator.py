@@ -219,6 +219,31 @@ def test_lookahead_moves_the_subgoal_further_within_the_window():
         NavigatorConfig(lookahead=-1)
 
 
+def test_backtrack_holds_the_window_behind_the_furthest_closest_node():
+    """backtrack b: once the closest node has reached node k, the learned window starts no earlier than
+    k - b, so a frame that looks like an earlier node moves the closest node back b nodes at most; the
+    reference's window (None) follows it radius nodes back. A given closest node is never held back."""
+    topomap = Topomap.from_frames([_level(i) for i in range(10)])
+    reference = Navigator(LineBackend(), NavigatorConfig(radius=4, close_threshold=0.0))
+    held = Navigator(LineBackend(), NavigatorConfig(radius=4, close_threshold=0.0, backtrack=1))
+    for navigator in (reference, held):
+        navigator.reset(topomap, start_node=2)
+    for level in (4, 6):  # both walk ahead to node 6
+        a, b = reference.step(_level(level)), held.step(_level(level))
+        assert a.closest_node == b.closest_node == level
+    a, b = reference.step(_level(2)), held.step(_level(2))  # a frame that looks like node 2
+    assert (a.window, a.closest_node) == ((2, 9), 2)
+    assert (b.window, b.closest_node, b.subgoal) == ((5, 9), 5, 5)
+    b = held.step(_level(2))  # the window stays held behind node 6, the furthest reached
+    assert (b.window, b.closest_node) == ((5, 9), 5) and held.furthest_node == 6
+    b = held.step(_level(2), closest_node=1)  # the oracle's node is taken as given, window and all
+    assert (b.window, b.closest_node, b.subgoal) == ((0, 5), 1, 2) and held.furthest_node == 1
+    held.reset(topomap, start_node=0)
+    assert held.furthest_node == 0 and held.step(_level(0)).window == (0, 4)
+    with pytest.raises(ValueError, match="backtrack=-1"):
+        NavigatorConfig(backtrack=-1)
+
+
 def test_sample_choice_follows_sample_zero_or_the_samples_mean():
     topomap = Topomap.from_frames(frames(5, seed=2))
     runs = {}

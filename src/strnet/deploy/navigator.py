@@ -18,6 +18,12 @@ Reference semantics (visualnav-transformer `deployment/src/navigate.py`, `explor
   node's predicted distance below it, the goal image's rule applied to the last node. The reference's
   rule stops wherever the arg-min first lands on the last node, which with a window of 2 * radius + 1
   nodes can be up to `radius` nodes short of the goal.
+- `backtrack` (our option; None is the reference): with the distance head localising on a topomap, the
+  window reaches at most this many nodes behind the furthest node localised so far (it still reaches
+  `radius` ahead). The reference's window reaches `radius` nodes behind the last closest node, so one
+  frame that the head misreads (the robot facing a wall, or away from the route) can move the closest
+  node several nodes back, the subgoal behind the robot, and the robot turns round. A given closest
+  node (the oracle's) is never held back.
 - `lookahead` (our option; 0 is the reference): a topomap's subgoal moves that many nodes further,
   clipped to the window, so that on a dense map the goal image the policy follows is as far ahead as
   the goals it was trained to act on.
@@ -77,6 +83,7 @@ class NavigatorConfig:
     goal_threshold: float | None = None  # image-goal stop distance; None means close_threshold
     arrival_threshold: float | None = None  # topomap: arrival also needs the last node's distance below it
     lookahead: int = 0  # topomap: the subgoal this many nodes beyond the reference's (clipped to the window)
+    backtrack: int | None = None  # topomap: the window at most this many nodes behind the furthest closest node
     waypoint_index: int = 2
     num_samples: int = 8
     sample_choice: str = "first"  # SAMPLE_CHOICES: sample 0 as the reference, or the samples' mean
@@ -93,6 +100,8 @@ class NavigatorConfig:
             raise ValueError(f"NavigatorConfig: radius={self.radius!r} must be an integer >= 0")
         if isinstance(self.lookahead, bool) or not isinstance(self.lookahead, int) or self.lookahead < 0:
             raise ValueError(f"NavigatorConfig: lookahead={self.lookahead!r} must be an integer >= 0")
+        if self.backtrack is not None and (isinstance(self.backtrack, bool) or not isinstance(self.backtrack, int) or self.backtrack < 0):
+            raise ValueError(f"NavigatorConfig: backtrack={self.backtrack!r} must be an integer >= 0, or None")
         if isinstance(self.close_threshold, bool) or not isinstance(self.close_threshold, (int, float)) or self.close_threshold < 0:
             raise ValueError(f"NavigatorConfig: close_threshold={self.close_threshold!r} must be a number >= 0")
         for key in ("goal_threshold", "arrival_threshold"):
@@ -175,6 +184,7 @@ class Navigator:
         self.goal_frames: np.ndarray | None = None  # (N, 3, H, W) model inputs of the nodes / goal
         self.topomap = None
         self.closest_node = 0
+        self.furthest_node = 0  # the furthest closest node of this goal, for `backtrack`
         self.steps = 0
         self.last_timings: dict[str, float] = {}  # seconds of the last step: "localise", "sample"
         self.reset(None)
@@ -201,7 +211,7 @@ class Navigator:
         else:
             self.task = "image_goal"
             self.goal_frames = prepare_frame(goal, size, "goal image", self.config.crop)[None]
-        self.closest_node = int(start_node)
+        self.closest_node = self.furthest_node = int(start_node)
 
     def reset(self, goal: Any = None, start_node: int = 0, seed: int | None = None) -> None:
         """Clear the frame context and set the goal; a seed also re-seeds the sampler."""
@@ -273,7 +283,7 @@ class Navigator:
             cond = self._condition(self.goal_frames_for_explore(), masked=True)
             distances, window, subgoal_index, subgoal, reached = None, None, 0, None, False
         else:
-            start, end = self._window()
+            start, end = self._window(held_back=closest_node is None)
             cond = self._condition(self.goal_frames[start : end + 1], masked=False)
             distances = self.backend.predict_distance(cond)
             if closest_node is None:
@@ -287,6 +297,7 @@ class Navigator:
                 node = int(self.subgoal_hook(start + subgoal_index, len(self.goal_frames)))
                 subgoal_index = min(max(node - start, 0), end - start)
             self.closest_node = start + best
+            self.furthest_node = max(self.furthest_node, self.closest_node) if closest_node is None else self.closest_node
             window, subgoal = (start, end), start + subgoal_index
             if self.task == "topomap":
                 reached = self.closest_node == self.topomap.last_node
@@ -307,10 +318,16 @@ class Navigator:
     def _closest_or_none(self) -> int | None:
         return self.closest_node if self.task != "explore" else None
 
-    def _window(self) -> tuple[int, int]:
+    def _window(self, held_back: bool = False) -> tuple[int, int]:
+        """The nodes searched: `radius` either side of the closest node, clipped to the map; `held_back`
+        (the distance head localises) and `backtrack` set: no further back than `backtrack` nodes behind
+        the furthest closest node."""
         last = len(self.goal_frames) - 1
-        radius = self.config.radius
-        return max(self.closest_node - radius, 0), min(self.closest_node + radius, last)
+        radius, backtrack = self.config.radius, self.config.backtrack
+        start = max(self.closest_node - radius, 0)
+        if held_back and backtrack is not None:
+            start = max(start, self.furthest_node - backtrack)
+        return start, min(self.closest_node + radius, last)
 
     def _condition(self, goals: np.ndarray, masked: bool) -> np.ndarray:
         """goals (K, 3, H, W) -> condition vectors (K, D') of the current context against each goal."""

@@ -52,6 +52,9 @@ def register(subparsers) -> None:
     p.add_argument("--arrival-threshold", type=float, default=None,
                    help="policy agents: declare arrival only when the last node is the closest and its predicted distance "
                         "is below this (default: the reference's rule, the last node being the closest)")
+    p.add_argument("--backtrack", type=int, default=None,
+                   help="policy agents, learned localisation: search no further than this many nodes behind the furthest "
+                        "closest node so far (default: the reference's window, --radius behind the closest node)")
     p.add_argument("--lookahead", type=int, default=0,
                    help="policy agents: the subgoal this many nodes beyond the reference's choice (clipped to the window; "
                         "0: the reference's subgoal)")
@@ -138,7 +141,7 @@ def run(args) -> int:
     policy = None if args.policy in AGENTS else load_navigation_policy(args.policy, args.arch, args.device)
     navigation = NavigationConfig(num_samples=args.num_samples, localisation=args.localisation, sample_choice=args.sample_choice,
                                   guidance=args.guidance, radius=args.radius, close_threshold=args.close_threshold,
-                                  arrival_threshold=args.arrival_threshold, lookahead=args.lookahead,
+                                  arrival_threshold=args.arrival_threshold, lookahead=args.lookahead, backtrack=args.backtrack,
                                   waypoint_index=args.waypoint_index)
     if args.batch_episodes > 1:
         from strnet.evaluation.batched_runner import build_agents, run_tasks_batched
