@@ -258,3 +258,27 @@ def test_sample_choice_follows_sample_zero_or_the_samples_mean():
     assert not np.allclose(mean.waypoint, first.waypoint)  # eight distinct samples
     with pytest.raises(ValueError, match="sample_choice='median' is not one of"):
         NavigatorConfig(sample_choice="median")
+
+
+def test_robot_commands_take_the_arrival_threshold_and_backtrack(tmp_path):
+    """The ROS nodes and `strnet navigate` / `strnet serve` share the Navigator's options: --arrival-threshold
+    and --backtrack reach NavigatorConfig, and their defaults are the reference's."""
+    import argparse
+
+    from strnet.deploy.commands import register
+    from strnet.deploy.ros_common import add_node_arguments, build_navigator
+    from helpers.deploy import save_checkpoint
+
+    parser = argparse.ArgumentParser()
+    add_node_arguments(parser)
+    checkpoint = save_checkpoint(tiny_policy("strnet"), tmp_path / "strnet")
+    config = build_navigator(parser.parse_args([str(checkpoint), "--arrival-threshold", "3", "--backtrack", "1"]))[0].config
+    assert (config.arrival_threshold, config.backtrack) == (3.0, 1)
+    config = build_navigator(parser.parse_args([str(checkpoint)]))[0].config
+    assert (config.arrival_threshold, config.backtrack) == (None, None)
+    cli = argparse.ArgumentParser()
+    register(cli.add_subparsers(dest="command"))
+    navigate = ["navigate", "--checkpoint", str(checkpoint), "--replay", "frames", "--out", "out"]
+    for words in (navigate, ["serve", str(checkpoint)]):
+        args = cli.parse_args([*words, "--arrival-threshold", "2.5", "--backtrack", "0"])
+        assert (args.arrival_threshold, args.backtrack) == (2.5, 0)

@@ -57,17 +57,12 @@ def _topomap_create(args: argparse.Namespace) -> int:
 
 
 def _navigator_args(parser: argparse.ArgumentParser) -> None:
+    from strnet.deploy.ros_common import add_navigation_arguments
+
     parser.add_argument("--config", help="training YAML / config.yaml with image_size etc. (default: config.yaml next to the checkpoint)")
     parser.add_argument("--backend", choices=("torch", "onnx"), default="torch", help="onnx: CKPT is a folder from `strnet export onnx`")
     parser.add_argument("--robot-config", help="reference robot.yaml (max_v, max_w, frame_rate, ...)")
-    parser.add_argument("--radius", type=int, default=4, help="localisation window radius in nodes")
-    parser.add_argument("--close-threshold", type=float, default=3.0)
-    parser.add_argument("--waypoint", type=int, default=2, help="index of the followed waypoint")
-    parser.add_argument("--num-samples", type=int, default=8)
-    parser.add_argument("--guidance", type=float, default=1.0,
-                        help="classifier-free guidance of the denoiser by the goal (1: none, the reference; strnet and nomad)")
-    parser.add_argument("--device", default=None)
-    parser.add_argument("--seed", type=int, default=0)
+    add_navigation_arguments(parser)
 
 
 def _navigate(args: argparse.Namespace) -> int:

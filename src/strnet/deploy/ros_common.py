@@ -182,8 +182,21 @@ def add_node_arguments(parser: argparse.ArgumentParser) -> None:
     goal = parser.add_mutually_exclusive_group()
     goal.add_argument("--topomap", help="topomap folder to navigate; neither this nor --goal-image: explore")
     goal.add_argument("--goal-image", help="a goal image to navigate to")
-    parser.add_argument("--radius", type=int, default=4)
-    parser.add_argument("--close-threshold", type=float, default=3.0)
+    add_navigation_arguments(parser)
+
+
+def add_navigation_arguments(parser: argparse.ArgumentParser) -> None:
+    """The Navigator's options (NavigatorConfig), shared by the ROS nodes, `strnet navigate` and `strnet serve`;
+    the defaults are the reference's navigate.py."""
+    parser.add_argument("--radius", type=int, default=4, help="localisation window radius in nodes")
+    parser.add_argument("--close-threshold", type=float, default=3.0,
+                        help="the subgoal is the node after the closest when the closest one's predicted distance is below this")
+    parser.add_argument("--arrival-threshold", type=float, default=None,
+                        help="topomap: arrival also needs the last node's predicted distance below this (default: the "
+                             "reference's rule, the last node being the closest)")
+    parser.add_argument("--backtrack", type=int, default=None,
+                        help="topomap: search no further than this many nodes behind the furthest closest node so far "
+                             "(default: the reference's window, --radius behind the closest node)")
     parser.add_argument("--waypoint", type=int, default=2, help="index of the followed waypoint")
     parser.add_argument("--num-samples", type=int, default=8)
     parser.add_argument("--guidance", type=float, default=1.0,
@@ -209,7 +222,8 @@ def build_navigator(args: argparse.Namespace):
     config = NavigatorConfig.from_robot_yaml(
         args.robot_config, radius=args.radius, close_threshold=args.close_threshold,
         waypoint_index=args.waypoint, num_samples=args.num_samples, crop=getattr(args, "crop", "4:3"),
-        guidance=getattr(args, "guidance", 1.0),
+        guidance=getattr(args, "guidance", 1.0), arrival_threshold=getattr(args, "arrival_threshold", None),
+        backtrack=getattr(args, "backtrack", None),
     )
     goal: Any = None
     if getattr(args, "topomap", None):
