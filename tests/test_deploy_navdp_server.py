@@ -283,7 +283,9 @@ def test_health_answers_within_100_ms_under_load():
     A separate process measures how late the operating system wakes a sleeping process meanwhile (on
     a CPU shared with other jobs, at nice 19, that alone can exceed 100 ms). The 100 ms bound is
     asserted on every probe when that delay stays below 20 ms, else on the 99th percentile; either
-    way no probe may wait anywhere near as long as the batch takes.
+    way no probe may wait anywhere near as long as the batch takes. A measurement during which the
+    operating system itself delayed a wake-up by the whole 100 ms says nothing about the server, so it
+    is taken again (three tries at most); the assertions are those of the last try.
 
     The test runs inside a pytest worker whose heap holds every earlier test's objects; a full garbage
     collection over it stops every thread of the process for as long as it takes (0.55 s over 3 million
@@ -291,8 +293,6 @@ def test_health_answers_within_100_ms_under_load():
     of the collector for the test (`gc.freeze`), and the longest collection pause is reported.
     """
     import gc
-    import subprocess
-    import sys
 
     pauses, started_at = [0.0], [0.0]
 
@@ -305,10 +305,39 @@ def test_health_answers_within_100_ms_under_load():
     backend = TorchBackend(tiny_policy("nomad"))
     policy_server = PolicyServer(backend, navdp_config(num_samples=2), topomaps={"route": Topomap.from_frames(frames(3, seed=9))})
     httpd, url = _start(policy_server)
-    heartbeat = subprocess.Popen([sys.executable, "-c", _HEARTBEAT], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     gc.collect()
     gc.freeze()
     gc.callbacks.append(time_collections)
+    try:
+        for _ in range(3):
+            latencies, seconds, os_delay, results = _health_under_load(url)
+            if os_delay < 0.1:
+                break
+        (status, _), = results["huge"]
+        assert status == 200 and seconds > 0.5, (status, seconds)  # the batch really was long
+        assert results["clients"].count(200) >= 8 and set(results["clients"]) <= {200, 409}
+        print(f"/health under load: {len(latencies)} probes over {seconds:.2f} s, max {latencies.max() * 1e3:.1f} ms, "
+              f"p99 {np.quantile(latencies, 0.99) * 1e3:.1f} ms, median {np.median(latencies) * 1e3:.1f} ms; "
+              f"{results['clients'].count(200)} small requests; OS wake-up delay up to {os_delay * 1e3:.1f} ms; "
+              f"longest garbage-collection pause {pauses[0] * 1e3:.1f} ms")
+        bounded = latencies.max() if os_delay < 0.02 else np.quantile(latencies, 0.99)
+        assert bounded < 0.1, (np.sort(latencies)[-5:], f"OS delay {os_delay:.3f} s, gc pause {pauses[0]:.3f} s")
+        assert latencies.max() < min(1.0, seconds / 4)
+    finally:
+        gc.callbacks.remove(time_collections)
+        gc.unfreeze()
+        httpd.shutdown()
+        httpd.server_close()
+
+
+def _health_under_load(url: str) -> tuple[np.ndarray, float, float, dict[str, list]]:
+    """One huge batch and three busy clients against the server at `url`, /health probed every 20 ms
+    meanwhile. -> (the probes' latencies, the batch's seconds, the OS's worst wake-up delay, the clients'
+    results: "huge" [(status, seconds)], "clients" [status, ...])."""
+    import subprocess
+    import sys
+
+    heartbeat = subprocess.Popen([sys.executable, "-c", _HEARTBEAT], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
         batch = 12
         _post_json(url + "/navigator_reset", {"batch_size": batch})
@@ -344,24 +373,11 @@ def test_health_answers_within_100_ms_under_load():
         for thread in threads:
             thread.join(timeout=60)
         os_delay = float(heartbeat.communicate("", timeout=30)[0])
-        (status, seconds), = results["huge"]
-        assert status == 200 and seconds > 0.5, (status, seconds)  # the batch really was long
-        assert results["clients"].count(200) >= 8 and set(results["clients"]) <= {200, 409}
-        latencies = np.asarray(latencies)
-        print(f"/health under load: {len(latencies)} probes over {seconds:.2f} s, max {latencies.max() * 1e3:.1f} ms, "
-              f"p99 {np.quantile(latencies, 0.99) * 1e3:.1f} ms, median {np.median(latencies) * 1e3:.1f} ms; "
-              f"{results['clients'].count(200)} small requests; OS wake-up delay up to {os_delay * 1e3:.1f} ms; "
-              f"longest garbage-collection pause {pauses[0] * 1e3:.1f} ms")
-        bounded = latencies.max() if os_delay < 0.02 else np.quantile(latencies, 0.99)
-        assert bounded < 0.1, (np.sort(latencies)[-5:], f"OS delay {os_delay:.3f} s, gc pause {pauses[0]:.3f} s")
-        assert latencies.max() < min(1.0, seconds / 4)
     finally:
-        gc.callbacks.remove(time_collections)
-        gc.unfreeze()
         if heartbeat.poll() is None:
             heartbeat.kill()
-        httpd.shutdown()
-        httpd.server_close()
+    (_, seconds), = results["huge"]
+    return np.asarray(latencies), seconds, os_delay, results
 
 
 @pytest.mark.slow
