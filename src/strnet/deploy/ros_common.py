@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from strnet.deploy.navigator import Decision, Navigator
+from strnet.deploy.navigator import Decision, Navigator, NavigatorConfig
 from strnet.deploy.pd_controller import PDController
 from strnet.deploy.robot_config import RobotConfig
 
@@ -185,18 +185,27 @@ def add_node_arguments(parser: argparse.ArgumentParser) -> None:
     add_navigation_arguments(parser)
 
 
+def add_topomap_arguments(parser: argparse.ArgumentParser) -> None:
+    """The Navigator's topological-map options, with NavigatorConfig's defaults (the reference's), shared by
+    the deployment commands and `strnet bench`."""
+    defaults = NavigatorConfig()
+    parser.add_argument("--radius", type=int, default=defaults.radius,
+                        help="topological-map nodes searched on each side of the closest one (the reference's --radius)")
+    parser.add_argument("--close-threshold", type=float, default=defaults.close_threshold,
+                        help="the subgoal is the node after the closest when the closest one's predicted distance is below "
+                             "this (the reference's --close-threshold; inf: always the next node)")
+    parser.add_argument("--arrival-threshold", type=float, default=defaults.arrival_threshold,
+                        help="arrival also needs the last node's predicted distance below this (default: the reference's "
+                             "rule, the last node being the closest)")
+    parser.add_argument("--backtrack", type=int, default=defaults.backtrack,
+                        help="learned localisation: search no further than this many nodes behind the furthest closest "
+                             "node so far (default: the reference's window, --radius behind the closest node)")
+
+
 def add_navigation_arguments(parser: argparse.ArgumentParser) -> None:
     """The Navigator's options (NavigatorConfig), shared by the ROS nodes, `strnet navigate` and `strnet serve`;
     the defaults are the reference's navigate.py."""
-    parser.add_argument("--radius", type=int, default=4, help="localisation window radius in nodes")
-    parser.add_argument("--close-threshold", type=float, default=3.0,
-                        help="the subgoal is the node after the closest when the closest one's predicted distance is below this")
-    parser.add_argument("--arrival-threshold", type=float, default=None,
-                        help="topomap: arrival also needs the last node's predicted distance below this (default: the "
-                             "reference's rule, the last node being the closest)")
-    parser.add_argument("--backtrack", type=int, default=None,
-                        help="topomap: search no further than this many nodes behind the furthest closest node so far "
-                             "(default: the reference's window, --radius behind the closest node)")
+    add_topomap_arguments(parser)
     parser.add_argument("--waypoint", type=int, default=2, help="index of the followed waypoint")
     parser.add_argument("--num-samples", type=int, default=8)
     parser.add_argument("--guidance", type=float, default=1.0,
@@ -207,7 +216,6 @@ def add_navigation_arguments(parser: argparse.ArgumentParser) -> None:
 
 def build_navigator(args: argparse.Namespace):
     """(navigator, goal) from the parsed node / CLI arguments."""
-    from strnet.deploy.navigator import NavigatorConfig
     from strnet.deploy.topomap import Topomap
 
     if args.backend == "onnx":

@@ -12,6 +12,7 @@ import json
 from pathlib import Path
 
 from strnet.deploy.navigator import SAMPLE_CHOICES
+from strnet.deploy.ros_common import add_topomap_arguments
 from strnet.evaluation.policy_agent import (
     LOCALISATION_MODES,
     NavigationConfig,
@@ -44,17 +45,7 @@ def register(subparsers) -> None:
                         "eps_masked) (1: none, the reference; DDPM policies that mask their goal: strnet, nomad)")
     p.add_argument("--localisation", default="learned", choices=LOCALISATION_MODES,
                    help="policy agents: closest node from the distance head (learned) or the simulator's pose (oracle)")
-    p.add_argument("--radius", type=int, default=NavigationConfig.radius,
-                   help="policy agents: topological-map nodes searched on each side of the closest one (the reference's --radius)")
-    p.add_argument("--close-threshold", type=float, default=NavigationConfig.close_threshold,
-                   help="policy agents: the subgoal is the node after the closest when the closest one's predicted distance "
-                        "is below this (the reference's --close-threshold; inf: always the next node, as the oracle)")
-    p.add_argument("--arrival-threshold", type=float, default=None,
-                   help="policy agents: declare arrival only when the last node is the closest and its predicted distance "
-                        "is below this (default: the reference's rule, the last node being the closest)")
-    p.add_argument("--backtrack", type=int, default=None,
-                   help="policy agents, learned localisation: search no further than this many nodes behind the furthest "
-                        "closest node so far (default: the reference's window, --radius behind the closest node)")
+    add_topomap_arguments(p)  # policy agents: --radius, --close-threshold, --arrival-threshold, --backtrack
     p.add_argument("--lookahead", type=int, default=0,
                    help="policy agents: the subgoal this many nodes beyond the reference's choice (clipped to the window; "
                         "0: the reference's subgoal)")
