@@ -18,7 +18,7 @@ import pytest
 from strnet.deploy.backend import TorchBackend
 from strnet.deploy.navdp import NAVDP_ROBOT, spline_trajectory
 from strnet.deploy.navigator import Navigator
-from strnet.deploy.navdp_server import PolicyServer, ServeOptions, ServerLimits, json_depth, navdp_config, parse_multipart
+from strnet.deploy.navdp_server import SWITCH_INTERVAL, PolicyServer, ServeOptions, ServerLimits, json_depth, navdp_config, parse_multipart
 from strnet.deploy.topomap import Topomap
 from helpers.deploy import frames, tiny_policy
 
@@ -291,8 +291,11 @@ def test_health_answers_within_100_ms_under_load():
     collection over it stops every thread of the process for as long as it takes (0.55 s over 3 million
     small containers here). `strnet serve` runs in a process of its own, so those objects are frozen out
     of the collector for the test (`gc.freeze`), and the longest collection pause is reported.
+    The server lowers the interpreter's switch interval, without which the handler of /health waits
+    up to 5 ms for the interpreter lock after each of its socket calls behind the busy model threads.
     """
     import gc
+    import sys
 
     pauses, started_at = [0.0], [0.0]
 
@@ -305,6 +308,7 @@ def test_health_answers_within_100_ms_under_load():
     backend = TorchBackend(tiny_policy("nomad"))
     policy_server = PolicyServer(backend, navdp_config(num_samples=2), topomaps={"route": Topomap.from_frames(frames(3, seed=9))})
     httpd, url = _start(policy_server)
+    assert sys.getswitchinterval() <= SWITCH_INTERVAL
     gc.collect()
     gc.freeze()
     gc.callbacks.append(time_collections)
