@@ -51,7 +51,7 @@ def same_records(sequential, batched):
 
 
 def test_batched_expert_equals_sequential():
-    tasks = [short("basic", "indoor", 2), short("basic", "outdoor", 1)]
+    tasks = [short("basic", "indoor", 2), build_task("basic", "outdoor", episodes=1, first_episode=3)]
     # The expert's whole episodes through the sequential runner itself.
     sequential = run_tasks(NavSim(CONFIG, render=True), AGENTS.build("expert"), tasks, progress=False)
     agents, _, batcher = build_agents("expert", 2)
@@ -60,6 +60,7 @@ def test_batched_expert_equals_sequential():
     batched = run_tasks_batched(agents, tasks, CONFIG, on_record=seen.append, progress=False)
     same_records(sequential, batched)
     assert [(r["task"], r["episode"]) for r in seen] == [(r["task"], r["episode"]) for r in sequential]
+    assert [(r["env"], r["episode"]) for r in batched] == [("indoor", 0), ("indoor", 1), ("outdoor", 3)]
 
 
 def untrained_policy(arch, extra):

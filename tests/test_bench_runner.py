@@ -85,6 +85,27 @@ def test_tasks_registered_and_validated():
         build_task("basic", "mars")
 
 
+def test_first_episode_selects_later_episodes_and_is_validated():
+    spec = build_task("basic", "indoor", episodes=3, first_episode=50)
+    assert list(spec.episode_indices()) == [50, 51, 52] and list(spec.episode_indices(1)) == [50]
+    assert list(build_task("basic", "indoor").episode_indices()) == list(range(50))
+    for bad in (-1, 4_998, 1.5, True):
+        with pytest.raises(ValueError, match="first_episode"):
+            build_task("basic", "indoor", episodes=3, first_episode=bad)
+
+
+def test_bench_cli_first_episode_runs_the_same_episodes_as_a_longer_run(sim, tmp_path):
+    """`--first-episode 1 --episodes 1` is episode 1 of the default run, seed, route and outcome alike."""
+    rc = main(["bench", "--policy", "expert", "--task", "basic", "--env", "outdoor", "--episodes", "1", "--first-episode", "1",
+               "--out", str(tmp_path / "b"), "--image-size", "32", "32", "--plots", "0", "--no-progress"])
+    assert rc == 0
+    (record,) = [json.loads(line) for line in (tmp_path / "b" / "episodes.jsonl").read_text().splitlines()]
+    expected = run_episode(sim, ExpertAgent(), make_episode(build_task("basic", "outdoor"), 1, sim.config))
+    keys = ("episode", "seed", "route", "success", "steps", "trajectory")
+    assert {k: record[k] for k in keys} == {k: expected[k] for k in keys} and record["episode"] == 1
+    assert "episodes 1-1" in json.loads((tmp_path / "b" / "summary.json").read_text())["title"]
+
+
 def test_subgoal_noise():
     noise = SubgoalNoise(1.0, 2, np.random.default_rng(0))
     picks = {noise(5, 10) for _ in range(200)}

@@ -352,7 +352,7 @@ def run_tasks_batched(agents: Sequence, tasks: Iterable, sim_config, episodes: i
     from tqdm import tqdm
 
     tasks = list(tasks)
-    queue = [(task, index) for task in tasks for index in range(episodes if episodes is not None else task.episodes)]
+    queue = [(task, index) for task in tasks for index in task.episode_indices(episodes)]
     order = {(t.name, t.env, i): n for n, (t, i) in enumerate(queue)}
     slots = len(agents)
     if slots < 1:

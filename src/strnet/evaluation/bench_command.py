@@ -34,6 +34,9 @@ def register(subparsers) -> None:
     p.add_argument("--task", nargs="+", default=["basic"], help="tasks: basic adaptation long_range noisy_subgoal, or 'all'")
     p.add_argument("--env", nargs="+", default=["indoor", "outdoor"], choices=["indoor", "outdoor"])
     p.add_argument("--episodes", type=int, default=50, help="episodes per task and environment")
+    p.add_argument("--first-episode", type=int, default=0,
+                   help="index of the first episode (e.g. 50: episodes 50-99, disjoint from the default 0-49, "
+                        "to check settings chosen on those)")
     p.add_argument("--out", required=True, type=Path, help="output folder (episodes.jsonl, summary.md/json, plots)")
     p.add_argument("--image-size", nargs=2, type=int, default=[96, 96], metavar=("W", "H"))
     p.add_argument("--device", default="cpu")
@@ -117,7 +120,7 @@ def run(args) -> int:
     maps = {} if args.node_spacing is None else {"node_spacing": args.node_spacing}
     if args.map_source is not None:
         maps["map_source"] = args.map_source
-    tasks = [build_task(name, env, episodes=args.episodes, **maps) for name in names for env in args.env]
+    tasks = [build_task(name, env, episodes=args.episodes, first_episode=args.first_episode, **maps) for name in names for env in args.env]
     if args.threads < 1:
         raise ValueError(f"--threads must be >= 1, got {args.threads}")
     import torch
@@ -155,6 +158,8 @@ def run(args) -> int:
         label += f", nodes every {args.node_spacing:g} m"
     if args.map_source is not None:
         label += f", map nodes from the {args.map_source}"
+    if args.first_episode:
+        label += f", episodes {args.first_episode}-{args.first_episode + args.episodes - 1}"
     rows = write_summary(out, records, title=f"strnet bench: {label}", localisation=agent.localisation)
     if args.plots > 0:
         for task in tasks:

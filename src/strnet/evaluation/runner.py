@@ -145,11 +145,11 @@ def run_tasks(sim, agent: Agent, tasks: Iterable[TaskSpec], episodes: int | None
     from tqdm import tqdm
 
     tasks = list(tasks)
-    counts = [episodes if episodes is not None else t.episodes for t in tasks]
+    indices = [t.episode_indices(episodes) for t in tasks]
     records: list[dict[str, Any]] = []
-    with tqdm(total=sum(counts), disable=not progress, unit="ep", desc="bench") as bar:
-        for task, count in zip(tasks, counts):
-            for index in range(count):
+    with tqdm(total=sum(map(len, indices)), disable=not progress, unit="ep", desc="bench") as bar:
+        for task, task_indices in zip(tasks, indices):
+            for index in task_indices:
                 episode = make_episode(task, index, sim.config)
                 record = run_episode(sim, agent, episode)
                 records.append(record)

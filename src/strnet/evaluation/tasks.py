@@ -26,7 +26,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from strnet.registry import Registry
-from strnet.sim.seeds import ENV_SLOTS, MAX_ATTEMPTS, eval_scene_seed
+from strnet.sim.seeds import ENV_SLOTS, MAX_ATTEMPTS, MAX_EPISODES, eval_scene_seed
 
 # Metres between the nodes of every task's topological map (a node per second of the expert's drive).
 NODE_SPACING_M = 0.4
@@ -39,7 +39,9 @@ ENVIRONMENTS = tuple(ENV_SLOTS)
 
 @dataclass(frozen=True)
 class TaskSpec:
-    """One task in one environment; `episodes` seeded repetitions (50 by default)."""
+    """One task in one environment; `episodes` seeded repetitions (50 by default), indexed from
+    `first_episode` (0 by default; e.g. 50 for a second set of 50 episodes, disjoint from the first,
+    on which settings chosen on the first can be checked)."""
 
     name: str
     env: str
@@ -48,6 +50,7 @@ class TaskSpec:
     min_length: float
     max_length: float
     episodes: int = 50
+    first_episode: int = 0
     success_radius: float = 0.5
     time_factor: float = 3.0
     min_time_s: float = 30.0
@@ -63,6 +66,9 @@ class TaskSpec:
             raise ValueError(f"task {self.name}: route lengths must satisfy 0 < min < max, got {self.min_length}, {self.max_length}")
         if self.episodes < 1:
             raise ValueError(f"task {self.name}: episodes must be >= 1, got {self.episodes}")
+        if isinstance(self.first_episode, bool) or not isinstance(self.first_episode, int) or not 0 <= self.first_episode <= MAX_EPISODES - self.episodes:
+            raise ValueError(f"task {self.name}: first_episode={self.first_episode!r} must be an integer in [0, {MAX_EPISODES - self.episodes}] "
+                             f"(episode indices end below {MAX_EPISODES})")
         if self.success_radius <= 0 or self.time_factor <= 1 or self.node_spacing <= 0:
             raise ValueError(f"task {self.name}: success_radius, node_spacing must be > 0 and time_factor > 1")
         if self.map_source not in MAP_SOURCES:
@@ -75,6 +81,10 @@ class TaskSpec:
     @property
     def label(self) -> str:
         return f"{self.name}/{self.env}"
+
+    def episode_indices(self, episodes: int | None = None) -> range:
+        """The indices of its episodes: `episodes` (default: its own count) from `first_episode`."""
+        return range(self.first_episode, self.first_episode + (self.episodes if episodes is None else episodes))
 
 
 @TASKS.register("basic")
