@@ -78,6 +78,7 @@ COMMAND_MODULES = [
     "strnet.data.commands",
     "strnet.training.commands",
     "strnet.evaluation.eval_command",
+    "strnet.evaluation.compare",
     "strnet.deploy.commands",
     "strnet.quickstart",
     "strnet.evaluation.experiment",
