@@ -46,9 +46,10 @@ def build_preset_policy(arch: str, image_size: int):
 
 def compare(sequential: list[dict], batched: list[dict]) -> tuple[list[str], list[str]]:
     """-> (episodes whose records differ at all, timings aside; episodes whose outcome, steps or
-    collisions differ, or whose path length / SPL / final distance differ by more than 1e-5)."""
+    collisions differ, or whose path length / SPL / final distance / closest approach differ by more
+    than 1e-5)."""
     skip = {"agent_time_s", "sim_time_s"}
-    floats = {"path_length", "spl", "final_distance"}
+    floats = {"path_length", "spl", "final_distance", "closest_approach"}
     exact, metric = [], []
     for a, b in zip(sequential, batched):
         where = f"{a['task']}/{a['env']}/{a['episode']}"

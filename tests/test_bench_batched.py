@@ -17,7 +17,7 @@ from strnet.evaluation.tasks import build_task, make_episode
 from strnet.sim.env import NavSim, SimConfig
 
 TIMINGS = ("agent_time_s", "sim_time_s")
-FLOATS = ("path_length", "spl", "final_distance", "trajectory", "learned_top1", "label_bearing_error_deg", "label_bearing_deg")
+FLOATS = ("path_length", "spl", "final_distance", "closest_approach", "trajectory", "learned_top1", "label_bearing_error_deg", "label_bearing_deg")
 POSES = ("trajectory",)
 CONFIG = SimConfig(image_size=(32, 32))
 MAX_STEPS = 12  # keeps untrained policies' episodes brief

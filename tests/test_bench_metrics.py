@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from strnet.evaluation.metrics import (MEASURES, StepRecord, build_measures, count_onsets, episode_outcome, mean_std,
-                                       path_length, spl, summarize)
+                                       near_misses, path_length, spl, summarize)
 
 
 def test_spl_hand_worked():
@@ -46,6 +46,19 @@ def test_summarize_hand_worked():
     assert (s["path_length_mean"], s["path_length_std"]) == (12.0, 2.0)  # successes only
     assert s["spl"] == 0.375
     assert s["failures"] == {"timeout": 1, "stuck": 1, "missed_goal": 0}
+    assert "near_misses" not in s  # records of older runs carry no closest approach
+
+
+def test_near_misses_are_failures_that_came_within_two_success_radii():
+    base = {"path_length": 5.0, "collisions": 0, "spl": 0.0, "success_radius": 0.5}
+    records = [
+        {**base, "success": True, "spl": 1.0, "failure": None, "closest_approach": 0.3},
+        {**base, "success": False, "failure": "timeout", "closest_approach": 0.6},  # drove past 0.6 m to the side
+        {**base, "success": False, "failure": "missed_goal", "closest_approach": 1.0},  # exactly two radii
+        {**base, "success": False, "failure": "stuck", "closest_approach": 1.01},
+    ]
+    assert near_misses(records) == 2 and near_misses(records, factor=1.5) == 1
+    assert summarize(records)["near_misses"] == 2
 
 
 def test_measures_follow_an_episode():

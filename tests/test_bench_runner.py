@@ -104,6 +104,11 @@ def test_bench_cli_first_episode_runs_the_same_episodes_as_a_longer_run(sim, tmp
     keys = ("episode", "seed", "route", "success", "steps", "trajectory")
     assert {k: record[k] for k in keys} == {k: expected[k] for k in keys} and record["episode"] == 1
     assert "episodes 1-1" in json.loads((tmp_path / "b" / "summary.json").read_text())["title"]
+    # The closest approach to the goal over the trajectory, and the radius it is judged against.
+    trajectory, goal = np.asarray(record["trajectory"])[:, :2], np.asarray(record["goal"])[:2]
+    assert record["closest_approach"] == pytest.approx(np.linalg.norm(trajectory - goal, axis=1).min(), abs=2e-3)
+    assert record["closest_approach"] <= min(record["final_distance"], record["success_radius"]) and record["success_radius"] == 0.5
+    assert "Near misses" in (tmp_path / "b" / "summary.md").read_text()
 
 
 def test_subgoal_noise():

@@ -19,6 +19,7 @@ from strnet.registry import Registry
 MEASURES: Registry = Registry("measure")
 
 FAILURE_REASONS = ("timeout", "stuck", "missed_goal")
+NEAR_MISS_FACTOR = 2.0  # a failure that came within this many success radii of the goal is a near miss
 
 
 def path_length(positions: np.ndarray) -> float:
@@ -85,6 +86,7 @@ def summarize(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
     pl_mean, pl_std = mean_std([r["path_length"] for r in successes])
     failures = {reason: sum(1 for r in records if r.get("failure") == reason) for reason in FAILURE_REASONS}
     return {
+        **({"near_misses": near_misses(records)} if all("closest_approach" in r for r in records) else {}),
         "episodes": n,
         "success_rate": len(successes) / n,
         "collisions": float(np.mean([r["collisions"] for r in records])),
@@ -93,6 +95,12 @@ def summarize(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "spl": float(np.mean([r["spl"] for r in records])),
         "failures": failures,
     }
+
+
+def near_misses(records: Sequence[dict[str, Any]], factor: float = NEAR_MISS_FACTOR) -> int:
+    """Failed episodes that came within `factor` success radii of the goal (`closest_approach`), e.g. a
+    robot that drove past the goal 0.6 m to its side: the goal was in reach, the last metre was lost."""
+    return sum(1 for r in records if not r["success"] and r["closest_approach"] <= factor * r["success_radius"])
 
 
 @dataclass

@@ -17,7 +17,7 @@ import math
 from pathlib import Path
 from typing import Any, Sequence
 
-from strnet.evaluation.metrics import summarize
+from strnet.evaluation.metrics import NEAR_MISS_FACTOR, summarize
 
 # Per-step figures of oracle-localisation episodes, averaged over every step of a task/environment.
 ORACLE_FIGURES = ("learned_top1", "label_bearing_error_deg", "label_bearing_deg")
@@ -61,18 +61,22 @@ def _pct(fraction: float | None) -> str:
 
 
 def summary_markdown(rows: Sequence[dict[str, Any]], title: str = "") -> str:
-    """The table; with oracle localisation the last columns give the distance head's top-1 over the steps
+    """The table; the near misses are the failed episodes that came within NEAR_MISS_FACTOR success radii
+    of the goal (records without `closest_approach`, from older runs, leave the column out); with
+    oracle localisation the last columns give the distance head's top-1 over the steps
     and the followed waypoints' bearing error against their labels, beside the labels' mean bearing; with
     learned localisation, the steps whose closest node was the true node and those whose was ahead of it."""
     lines = [f"### {title}", ""] if title else []
     top1 = any("learned_top1" in r for r in rows)
     bearing = any("label_bearing_error_deg" in r for r in rows)
     trace = any("closest_at_true" in r for r in rows)
+    near = any("near_misses" in r for r in rows)
     lines += [
         "| Task | Env | Episodes | SR (%) | Collisions | Path length (m) | SPL | Control steps/s |"
+        + (f" Near misses (failed within {NEAR_MISS_FACTOR:g} success radii) |" if near else "")
         + (" Learned top-1 (%) |" if top1 else "") + (" Bearing error / label bearing (deg) |" if bearing else "")
         + (" Closest node at true / ahead (%) | Facing away / closest at true facing the map (%) |" if trace else ""),
-        "|---|---|---:|---:|---:|---:|---:|---:|" + ("---:|" if top1 else "") + ("---:|" if bearing else "")
+        "|---|---|---:|---:|---:|---:|---:|---:|" + ("---:|" if near else "") + ("---:|" if top1 else "") + ("---:|" if bearing else "")
         + ("---:|---:|" if trace else ""),
     ]
     for r in rows:
@@ -80,6 +84,7 @@ def summary_markdown(rows: Sequence[dict[str, Any]], title: str = "") -> str:
         lines.append(
             f"| {r['task']} | {r['env']} | {r['episodes']} | {100 * r['success_rate']:.0f} | {_fmt(r['collisions'], '.2f')} | "
             f"{pl} | {_fmt(r['spl'], '.2f')} | {_fmt(r['control_steps_per_s'], '.0f')} |"
+            + (f" {r.get('near_misses', '-')} |" if near else "")
             + (f" {_fmt(100 * r['learned_top1'] if 'learned_top1' in r else None, '.0f')} |" if top1 else "")
             + (f" {_fmt(r.get('label_bearing_error_deg'), '.1f')} / {_fmt(r.get('label_bearing_deg'), '.1f')} |" if bearing else "")
             + (f" {_pct(r.get('closest_at_true'))} / {_pct(r.get('closest_ahead'))} |"

@@ -114,6 +114,8 @@ class EpisodeLoop:
             "nodes": len(episode.nodes),
             "spl": measures["spl"].value() if success else 0.0,
             "final_distance": distance,
+            "closest_approach": float(np.min(np.linalg.norm(np.stack(self.trajectory)[:, :2] - self.goal_xy, axis=1))),
+            "success_radius": episode.success_radius,
             "agent_time_s": agent_time,
             "sim_time_s": self.sim_time,
             "start": [float(v) for v in episode.start],

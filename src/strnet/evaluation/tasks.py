@@ -66,8 +66,9 @@ class TaskSpec:
             raise ValueError(f"task {self.name}: route lengths must satisfy 0 < min < max, got {self.min_length}, {self.max_length}")
         if self.episodes < 1:
             raise ValueError(f"task {self.name}: episodes must be >= 1, got {self.episodes}")
-        if isinstance(self.first_episode, bool) or not isinstance(self.first_episode, int) or not 0 <= self.first_episode <= MAX_EPISODES - self.episodes:
-            raise ValueError(f"task {self.name}: first_episode={self.first_episode!r} must be an integer in [0, {MAX_EPISODES - self.episodes}] "
+        first, last_first = self.first_episode, MAX_EPISODES - self.episodes
+        if isinstance(first, bool) or not isinstance(first, int) or not 0 <= first <= last_first:
+            raise ValueError(f"task {self.name}: first_episode={first!r} must be an integer in [0, {last_first}] "
                              f"(episode indices end below {MAX_EPISODES})")
         if self.success_radius <= 0 or self.time_factor <= 1 or self.node_spacing <= 0:
             raise ValueError(f"task {self.name}: success_radius, node_spacing must be > 0 and time_factor > 1")
