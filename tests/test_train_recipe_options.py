@@ -8,6 +8,8 @@
   lies at least `far_goal_behind` categories behind it or beyond the largest category ahead,
   labelled as a negative; `passed_goal_prob: p` one 1 .. `passed_goal_range` categories behind it,
   labelled 0 or, with `passed_goal_label: behind`, by the categories it lies behind.
+* `actions_end_at_goal: true` ends the action labels at a goal of the same trajectory that lies
+  within the horizon.
 """
 
 from __future__ import annotations
@@ -241,3 +243,26 @@ def test_probes_load_the_action_probe_of_earlier_run_states(dataset):
     objective.aux.load_state_dict(earlier.state_dict())
     for key, value in earlier.state_dict().items():
         assert objective.aux.action.state_dict()[key].equal(value), key
+
+
+def test_actions_end_at_a_goal_within_the_horizon(dataset):
+    """`actions_end_at_goal`: the same draws; a positive goal d < L waypoints ahead ends the labels (the
+    goal frame's pose from waypoint d on), a goal further ahead or a negative leaves them as they were."""
+    plain = RunConfig.from_mapping(tiny_config("nomad", dataset))
+    ending = RunConfig.from_mapping(tiny_config("nomad", dataset, actions_end_at_goal=True))
+    a, b = build_datasets(plain.datasets, plain.sampling, "train"), build_datasets(ending.datasets, ending.sampling, "train")
+    horizon, changed = ending.policy.len_traj_pred, 0
+    for i in range(len(b)):
+        x, y = a[i], b[i]
+        assert int(y["goal_index"]) == int(x["goal_index"]) and int(y["distance"]) == int(x["distance"])
+        d = int(y["goal_index"]) - int(y["current_index"])  # waypoint spacing 1
+        if bool(y["goal_is_negative"]) or d >= horizon:
+            torch.testing.assert_close(y["actions"], x["actions"])
+            continue
+        torch.testing.assert_close(y["actions"][:d], x["actions"][:d])
+        torch.testing.assert_close(y["actions"][d:], x["actions"][d - 1 : d].expand(horizon - d, -1))
+        torch.testing.assert_close(y["actions"][d - 1], y["goal_pos"])  # the last waypoint is the goal's position
+        changed += int(not torch.equal(y["actions"], x["actions"]))
+    assert changed > 0
+    with pytest.raises(ValueError, match="actions_end_at_goal"):
+        RunConfig.from_mapping(tiny_config("nomad", dataset, actions_end_at_goal="yes"))

@@ -31,7 +31,8 @@ DATA_CONFIG_RESOURCE = "data_config.yaml"
 # The policy's keys that say how samples are cut (the policy config is their one source).
 POLICY_KEYS = ("context_size", "len_traj_pred", "learn_angle", "image_size")
 _SAMPLING_KEYS = {*POLICY_KEYS, "normalize", "context_type", "flip_prob",
-                  "far_goal_prob", "far_goal_behind", "passed_goal_prob", "passed_goal_range", "passed_goal_label"}
+                  "far_goal_prob", "far_goal_behind", "passed_goal_prob", "passed_goal_range", "passed_goal_label",
+                  "actions_end_at_goal"}
 # How a passed goal is labelled (SamplingConfig.passed_goal_label).
 PASSED_GOAL_LABELS = ("zero", "behind")
 # The sections of a training YAML read as distance ranges: {"min_dist_cat", "max_dist_cat"} each.
@@ -141,12 +142,17 @@ class SamplingConfig:
     passed_goal_prob: float = 0.0
     passed_goal_range: int = 10
     passed_goal_label: str = "zero"
+    # Action labels end at a goal of the sample's own trajectory that lies within the horizon: the poses
+    # past the goal frame are replaced by the goal frame's pose, so that the policy learns to close in on
+    # a near goal instead of driving on as the trajectory did. False = the reference, whose labels are the
+    # next L poses whatever the goal (docs/design.md, "Near misses at the goal").
+    actions_end_at_goal: bool = False
 
     def __post_init__(self) -> None:
         owner = "SamplingConfig"
         validation.integer(owner, "context_size", self.context_size, 0)
         validation.integer(owner, "len_traj_pred", self.len_traj_pred, 1)
-        for key in ("learn_angle", "normalize", "normalize_images", "cache_frames"):
+        for key in ("learn_angle", "normalize", "normalize_images", "cache_frames", "actions_end_at_goal"):
             validation.boolean(owner, key, getattr(self, key))
         size = tuple(self.image_size) if isinstance(self.image_size, (list, tuple)) else None
         if size is None or len(size) != 2 or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size):

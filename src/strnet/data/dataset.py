@@ -198,10 +198,11 @@ class GNMDataset(Dataset):
         context = [t - k * ws for k in range(sampling.context_size, -1, -1)]
         obs = self.frames.get(traj, context)
         goal = self.frames.get(goal_traj, [goal_frame])
-        actions = action_labels(
-            poses.position, poses.yaw, t, ws, sampling.len_traj_pred, self.scale, sampling.learn_angle
-        )
         passed = not negative and goal_frame < t  # a goal behind the current frame (passed_goal_prob)
+        last = goal_frame if sampling.actions_end_at_goal and not negative and not passed else None
+        actions = action_labels(
+            poses.position, poses.yaw, t, ws, sampling.len_traj_pred, self.scale, sampling.learn_angle, last
+        )
         if negative:
             goal_pos = np.zeros(2)
             distance = distance_label(t, None, ws, self.max_dist_cat)

@@ -7,6 +7,8 @@ and the horizon `len_traj_pred = L`:
   the last pose when they run past the end, divided by `scale = metric_waypoint_spacing * ws` when
   normalising; with `learn_angle` each row also carries (cos, sin) of the yaw relative to yaw_t
   (unwrapped, as the reference) -> (L, 4), else (L, 2).
+  With `actions_end_at_goal` (not the reference) they stop at a goal of the same trajectory within the
+  horizon: the goal frame's pose repeats after it.
 * goal position: the goal pose's position in the same frame, same scale; (2,).
 * goal choice (`goal_choices`): as the reference, the goal offset is drawn uniformly and offset 0
   means "negative" (a goal from another trajectory), so positive goals are at least 1 category ahead.
@@ -22,11 +24,14 @@ import numpy as np
 from strnet.geometry import relative_yaw, to_local_frame, yaw_to_cos_sin
 
 
-def future_pose_indices(length: int, t: int, spacing: int, horizon: int) -> np.ndarray:
-    """Frame indices t, t + ws, ..., t + L*ws, clamped to the last frame (end padding): (L + 1,) int."""
+def future_pose_indices(length: int, t: int, spacing: int, horizon: int, last: int | None = None) -> np.ndarray:
+    """Frame indices t, t + ws, ..., t + L*ws, clamped to the last frame (end padding), or to frame
+    `last` when given (`actions_end_at_goal`: the goal frame): (L + 1,) int."""
     if not 0 <= t < length:
         raise ValueError(f"current index {t} is outside the trajectory of {length} frames")
-    return np.minimum(t + spacing * np.arange(horizon + 1), length - 1)
+    if last is not None and not t <= last < length:
+        raise ValueError(f"last frame {last} is outside frames {t}..{length - 1} of the trajectory")
+    return np.minimum(t + spacing * np.arange(horizon + 1), length - 1 if last is None else last)
 
 
 def action_labels(
@@ -37,6 +42,7 @@ def action_labels(
     horizon: int,
     scale: float = 1.0,
     learn_angle: bool = False,
+    last: int | None = None,
 ) -> np.ndarray:
     """Future waypoints in the robot frame at t.
 
@@ -45,11 +51,12 @@ def action_labels(
         t: current frame; spacing: frames per waypoint; horizon: number of waypoints L.
         scale: divisor of x, y (metric_waypoint_spacing * spacing when normalising, else 1).
         learn_angle: append (cos, sin) of the relative yaw.
+        last: no waypoint past this frame (its pose repeats instead); None: the trajectory's end.
 
     Returns:
         (L, 2) or (L, 4) float64.
     """
-    idx = future_pose_indices(len(position), t, spacing, horizon)
+    idx = future_pose_indices(len(position), t, spacing, horizon, last)
     local = to_local_frame(position[idx], position[t], yaw[t])[1:] / scale
     if not learn_angle:
         return local
