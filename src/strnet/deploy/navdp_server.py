@@ -36,9 +36,10 @@ a 4xx JSON {"error": message}; an unexpected fault gets 500 and its traceback in
 The handler threads share one interpreter lock with the model's Python code. CPython hands that lock
 to a waiting thread only after its switch interval (5 ms by default), and a request waits for it
 again after every socket read and write, so behind three busy model threads a /health request
-waited up to 71 ms. The HTTP server therefore sets the process's switch interval to `SWITCH_INTERVAL` (1 ms): under the same
-load the slowest /health answer took 12-48 ms over six runs, against 29-71 ms before (the test in
-tests/test_deploy_navdp_server.py, on 2 cores kept busy by two other processes).
+waited up to 71 ms. The HTTP server therefore sets the process's switch interval to
+`SWITCH_INTERVAL` (1 ms): under the same load the slowest /health answer took 12-48 ms over six
+runs, against 29-71 ms before (the test in tests/test_deploy_navdp_server.py, on 2 cores kept busy
+by two other processes).
 """
 
 from __future__ import annotations
