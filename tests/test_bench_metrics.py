@@ -81,3 +81,4 @@ def test_measures_follow_an_episode():
     assert measures["collisions"].value() == 2.0
     assert measures["spl"].value() == pytest.approx(2.0 / 2.6)
     assert measures["distance_to_goal"].value() == pytest.approx(0.4)
+    assert measures["closest_approach"].value() == pytest.approx(0.4)

@@ -176,6 +176,22 @@ class DistanceToGoal(Measure):
         return self.distance
 
 
+@MEASURES.register("closest_approach")
+class ClosestApproach(Measure):
+    """The smallest distance to the goal over the episode, its start included."""
+
+    name = "closest_approach"
+
+    def reset(self, episode: Any, start: np.ndarray) -> None:
+        self.closest = float(np.linalg.norm(np.asarray(start)[:2] - np.asarray(episode.goal)[:2]))
+
+    def update(self, step: StepRecord) -> None:
+        self.closest = min(self.closest, step.distance_to_goal)
+
+    def value(self) -> float:
+        return self.closest
+
+
 @MEASURES.register("success")
 class Success(Measure):
     """1 once the robot has come within the task's success radius."""

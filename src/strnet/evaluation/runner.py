@@ -90,10 +90,11 @@ class EpisodeLoop:
         """The episode's record (metrics, outcome, timing and the trajectory); agent figures given."""
         episode, measures = self.episode, self.measures
         extras = dict(extras or {})
+        poses = np.stack(self.trajectory)
         if "closest_nodes" in extras:  # a learned localisation's trace against the true node of each pose
             from strnet.evaluation.localisation import closed_loop_trace
 
-            trace = closed_loop_trace(np.stack(self.trajectory), episode.nodes, extras["closest_nodes"], extras["localisation_radius"])
+            trace = closed_loop_trace(poses, episode.nodes, extras["closest_nodes"], extras["localisation_radius"])
             extras.update(trace)
         distance = measures["distance_to_goal"].value()
         success, failure = episode_outcome(distance, episode.success_radius, self.steps, episode.max_steps, self.stuck,
@@ -114,14 +115,14 @@ class EpisodeLoop:
             "nodes": len(episode.nodes),
             "spl": measures["spl"].value() if success else 0.0,
             "final_distance": distance,
-            "closest_approach": float(np.min(np.linalg.norm(np.stack(self.trajectory)[:, :2] - self.goal_xy, axis=1))),
+            "closest_approach": measures["closest_approach"].value(),
             "success_radius": episode.success_radius,
             "agent_time_s": agent_time,
             "sim_time_s": self.sim_time,
             "start": [float(v) for v in episode.start],
             "goal": [float(v) for v in episode.goal],
             "route": np.round(episode.route, 3).tolist(),
-            "trajectory": np.round(np.stack(self.trajectory), 3).tolist(),
+            "trajectory": np.round(poses, 3).tolist(),
             "localisation": localisation,
             **extras,
         }
