@@ -57,3 +57,22 @@ def test_init_weights_names_a_missing_or_foreign_path(first_run, tmp_path):
               run_dir=tmp_path / "d")
     with pytest.raises(ValueError, match="init_weights"):
         RunConfig.from_mapping(tiny_config("nomad", data, init_weights=""))
+
+
+def test_guidance_distillation_trains_from_a_frozen_teacher(first_run, tmp_path, capsys):
+    """`distill_guidance` with `init_weights`: the student starts from the teacher, which the run reads
+    once and never changes; a missing teacher is an error naming its key."""
+    data, first = first_run
+    teacher_before = {k: v.clone() for k, v in load_policy(first).state_dict().items()}
+    config = RunConfig.from_mapping(tiny_config("nomad", data, max_steps=2, distill_guidance=2, init_weights=str(first)))
+    student = train(config, run_dir=tmp_path / "student")
+    printed = capsys.readouterr()
+    assert "guidance distillation: the teacher" in printed.out + printed.err
+    for name, value in load_policy(first).state_dict().items():
+        assert value.equal(teacher_before[name]), name
+    saved = load_checkpoint(student)["model"]
+    changed = [k for k, v in saved.items() if v.is_floating_point() and not torch.allclose(v, teacher_before[k])]
+    assert changed  # the student trained
+    with pytest.raises(FileNotFoundError, match=r"distill_teacher=.*nowhere: not found"):
+        train(RunConfig.from_mapping(tiny_config("nomad", data, max_steps=1, distill_guidance=2, init_weights=str(first),
+                                                 distill_teacher=str(tmp_path / "nowhere"))), run_dir=tmp_path / "e")

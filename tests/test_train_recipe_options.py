@@ -266,3 +266,84 @@ def test_actions_end_at_a_goal_within_the_horizon(dataset):
     assert changed > 0
     with pytest.raises(ValueError, match="actions_end_at_goal"):
         RunConfig.from_mapping(tiny_config("nomad", dataset, actions_end_at_goal="yes"))
+
+
+def test_distill_guidance_learns_the_teachers_guided_noise(dataset):
+    """`distill_guidance: G`: goal-conditioned samples regress on the frozen teacher's guided prediction
+    eps_masked + G (eps_goal - eps_masked) for the same noisy actions and timesteps, goal-masked ones on
+    the drawn noise; the other terms are unchanged."""
+    from strnet.models import diffusion
+
+    base = RunConfig.from_mapping(tiny_config("strnet", dataset, alpha=0.25, noise_draws=2))
+    config = RunConfig.from_mapping(tiny_config("strnet", dataset, alpha=0.25, noise_draws=2, distill_guidance=2,
+                                                init_weights="teacher-run"))
+    plain, objective = build_objective(base), build_objective(config)
+    torch.manual_seed(0)
+    policy = build_policy_from_config(config.policy).eval()
+    torch.manual_seed(1)
+    teacher = build_policy_from_config(config.policy)
+    objective.set_teacher(teacher)
+    assert not teacher.training and not any(p.requires_grad for p in teacher.parameters())
+    data = build_datasets(config.datasets, config.sampling, "train")
+    batch = {k: torch.stack([data[i][k] for i in range(6)]) for k in ("obs_image", "goal_image", "actions", "distance", "action_mask")}
+    draws = objective.draw(torch.Generator().manual_seed(0), 6)
+    draws["goal_mask"][:] = torch.tensor([0, 1, 0, 0, 1, 0], dtype=torch.float32)
+    means = {k: v.mean() for k, v in objective.weights(batch, draws).items()}
+    with torch.no_grad():
+        out, reference = objective(policy, batch, draws, means), plain(policy, batch, draws, means)
+        x0 = diffusion.normalize_deltas(diffusion.waypoints_to_deltas(batch["actions"][..., :2].float()), policy.action_min, policy.action_max)
+        x0 = x0.repeat_interleave(2, dim=0)
+        noise, timesteps = draws["noise"].flatten(0, 1), draws["timesteps"].flatten(0, 1)
+        noisy = policy.noise_scheduler.add_noise(x0, noise, timesteps)
+        ones, zeros = torch.ones(6), torch.zeros(6)
+        goal_cond = teacher.encode(batch["obs_image"], batch["goal_image"], zeros).repeat_interleave(2, dim=0)
+        masked_cond = teacher.encode(batch["obs_image"], batch["goal_image"], ones).repeat_interleave(2, dim=0)
+        guided = teacher.predict_noise(noisy, timesteps, masked_cond) + 2 * (
+            teacher.predict_noise(noisy, timesteps, goal_cond) - teacher.predict_noise(noisy, timesteps, masked_cond))
+        masked_rows = draws["goal_mask"].repeat_interleave(2).bool()
+        target = torch.where(masked_rows[:, None, None], noise, guided)
+        cond = policy.encode(batch["obs_image"], batch["goal_image"], draws["goal_mask"]).repeat_interleave(2, dim=0)
+        per_sample = ((policy.predict_noise(noisy, timesteps, cond) - target) ** 2).mean(dim=(1, 2)).reshape(6, 2).mean(dim=1)
+        mask = batch["action_mask"].float()
+        expected = (per_sample * mask).mean() / (mask.mean() + 1e-2)
+    assert (guided - noise).abs().mean() > 0.1  # the teacher's targets are not the drawn noise
+    assert torch.allclose(out["diffusion_loss"], expected, atol=1e-5)
+    assert not torch.allclose(out["diffusion_loss"], reference["diffusion_loss"], atol=1e-3)
+    torch.testing.assert_close(out["dist_loss"], reference["dist_loss"])
+    expected_loss = reference["loss"] + (1 - 0.25) * (expected - reference["diffusion_loss"])
+    assert torch.allclose(out["loss"], expected_loss, atol=1e-5)
+
+    # distill_base: noise keeps the drawn noise as the base and adds (G - 1) x the teacher's direction.
+    config = RunConfig.from_mapping(tiny_config("strnet", dataset, alpha=0.25, noise_draws=2, distill_guidance=3,
+                                                distill_base="noise", init_weights="teacher-run"))
+    objective = build_objective(config)
+    objective.set_teacher(teacher)
+    with torch.no_grad():
+        out = objective(policy, batch, draws, means)
+        direction = teacher.predict_noise(noisy, timesteps, goal_cond) - teacher.predict_noise(noisy, timesteps, masked_cond)
+        target = torch.where(masked_rows[:, None, None], noise, noise + 2 * direction)
+        per_sample = ((policy.predict_noise(noisy, timesteps, cond) - target) ** 2).mean(dim=(1, 2)).reshape(6, 2).mean(dim=1)
+        expected = (per_sample * mask).mean() / (mask.mean() + 1e-2)
+    assert torch.allclose(out["diffusion_loss"], expected, atol=1e-5)
+
+
+def test_distill_guidance_needs_a_teacher_and_a_ddpm_policy(dataset):
+    with pytest.raises(ValueError, match="distill_teacher.*when distill_guidance=2"):
+        RunConfig.from_mapping(tiny_config("nomad", dataset, distill_guidance=2))
+    with pytest.raises(ValueError, match="distill_guidance"):
+        RunConfig.from_mapping(tiny_config("nomad", dataset, distill_guidance=-1, distill_teacher="run"))
+    with pytest.raises(ValueError, match="distill_teacher"):
+        RunConfig.from_mapping(tiny_config("nomad", dataset, distill_teacher=""))
+    with pytest.raises(ValueError, match="distill_base"):
+        RunConfig.from_mapping(tiny_config("nomad", dataset, distill_base="data"))
+    with pytest.raises(ValueError, match="distill_guidance=2 applies to DDPM policies that mask their goal"):
+        build_objective(RunConfig.from_mapping(tiny_config("vint", dataset, distill_guidance=2, distill_teacher="run")))
+    config = RunConfig.from_mapping(tiny_config("nomad", dataset, distill_guidance=2, distill_teacher="run"))
+    objective = build_objective(config)
+    policy = build_policy_from_config(config.policy)
+    data = build_datasets(config.datasets, config.sampling, "train")
+    batch = {k: torch.stack([data[i][k] for i in range(2)]) for k in ("obs_image", "goal_image", "actions", "distance", "action_mask")}
+    draws = objective.draw(torch.Generator().manual_seed(0), 2)
+    means = {k: v.mean() for k, v in objective.weights(batch, draws).items()}
+    with pytest.raises(RuntimeError, match="distill_guidance=2 needs a teacher"):
+        objective(policy, batch, draws, means)

@@ -59,6 +59,7 @@ OPTIMIZERS = ("adamw", "adam")
 SCHEDULERS = ("cosine", "constant", "step")
 SCHEDULE_CLOCKS = ("steps", "minutes")
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
+DISTILL_BASES = ("teacher", "noise")
 
 
 _OWNER = "TrainConfig"
@@ -125,6 +126,15 @@ class TrainConfig:
     # Diffusion policies: weight of a training-only regression of the goal's position in the robot's
     # frame (`goal_pos`, divided by max_dist_cat) from the goal-conditioned condition (0: off, the reference).
     aux_goal_weight: float = 0.0
+    # Diffusion policies: guidance distillation (strnet's; 1: off, the reference). Otherwise the noise
+    # target of every goal-conditioned sample is base + (G - 1) (eps_goal - eps_masked) of a frozen
+    # teacher, base being the teacher's eps_goal (`distill_base: teacher`, its guided prediction) or the
+    # drawn noise (`noise`), so that the student samples without guidance as with `--guidance G`.
+    distill_guidance: float = 1.0
+    distill_base: str = "teacher"
+    # The teacher of guidance distillation (a strnet train run folder, checkpoint folder or weights file
+    # of the same policy); None: `init_weights`.
+    distill_teacher: str | None = None
     # Where the distance head's output starts: "auto" is the middle of the distance label range, a
     # number is that many categories, "none" keeps PyTorch's default (near 0, as the reference).
     distance_bias_init: float | str = "auto"
@@ -204,6 +214,14 @@ class TrainConfig:
                 _fail("distance_bias_init", self.distance_bias_init, '"auto", "none" or a number of distance categories')
         if self.init_weights is not None and (not isinstance(self.init_weights, str) or not self.init_weights):
             _fail("init_weights", self.init_weights, "the path of a strnet train run, checkpoint folder or weights file, or null")
+        self.distill_guidance = _number("distill_guidance", self.distill_guidance, minimum=0.0)
+        if self.distill_base not in DISTILL_BASES:
+            _fail("distill_base", self.distill_base, f"one of {DISTILL_BASES}")
+        if self.distill_teacher is not None and (not isinstance(self.distill_teacher, str) or not self.distill_teacher):
+            _fail("distill_teacher", self.distill_teacher, "the path of a strnet train run, checkpoint folder or weights file, or null")
+        if self.distill_guidance != 1 and self.distill_teacher is None and self.init_weights is None:
+            _fail("distill_teacher", self.distill_teacher,
+                  f"the teacher's run folder or checkpoint (or init_weights) when distill_guidance={self.distill_guidance:g}")
         for key in ("print_log_freq", "image_log_freq", "num_images_log", "eval_freq", "checkpoint_every"):
             setattr(self, key, _integer(key, getattr(self, key), 0))
         self.keep_checkpoints = _integer("keep_checkpoints", self.keep_checkpoints, 1)

@@ -16,6 +16,15 @@ Diffusion policies (STRNet, NoMaD; docs/design.md, "Training recipe"):
   the goal-conditioned condition, by another training-only head (`GoalProbe`):
     goal = mean_i(||goal_probe(cond_i) - goal_pos_i / goal_scale||^2 / 2 * w_i) / (mean(w) + 1e-2)
   with w_i = 0 for goal-masked samples and negatives (whose goal lies nowhere on the route), else 1.
+  `distill_guidance` G != 1 (1: off, the reference; strnet's) is guidance distillation: for the
+  goal-conditioned samples the noise target becomes
+    base + (G - 1) (eps_T(x_t, t, c_goal) - eps_T(x_t, t, c_masked))
+  with eps_T a frozen teacher's prediction for the same noisy actions and timesteps, and base the
+  teacher's goal-conditioned prediction eps_T(x_t, t, c_goal) (`distill_base: teacher`: the target is
+  the teacher's classifier-free guided prediction) or the drawn noise (`distill_base: noise`: the data's
+  target plus the teacher's guidance direction, so the student keeps learning from the data).
+  Goal-masked samples keep the drawn noise, so the student can still be guided. Sampling the student
+  without guidance then approximates guidance G, at one denoiser evaluation per step instead of two.
   Deviation from the reference: its distance term scales the *batch-mean* MSE by the unmasked
   fraction, so goal-masked samples (for which the distance is meaningless) still train the distance
   head. We mask per sample, with the same reduction as the action term.
@@ -126,8 +135,12 @@ def goal_probe_weight(batch: dict[str, torch.Tensor], draws: dict[str, torch.Ten
 class DiffusionObjective(Objective):
     def __init__(self, alpha: float, goal_mask_prob: float, num_train_timesteps: int, len_traj_pred: int,
                  noise_draws: int = 1, aux_action_weight: float = 0.0, cond_dim: int | None = None,
-                 aux_goal_weight: float = 0.0, goal_scale: float = 1.0) -> None:
+                 aux_goal_weight: float = 0.0, goal_scale: float = 1.0, distill_guidance: float = 1.0,
+                 distill_base: str = "teacher") -> None:
         self.alpha = alpha
+        self.distill_guidance = distill_guidance
+        self.distill_base = distill_base
+        self.teacher: nn.Module | None = None  # set by `set_teacher` when distill_guidance != 1
         self.goal_mask_prob = goal_mask_prob
         self.num_train_timesteps = num_train_timesteps
         self.len_traj_pred = len_traj_pred
@@ -141,6 +154,32 @@ class DiffusionObjective(Objective):
                 raise ValueError("DiffusionObjective: aux_action_weight or aux_goal_weight > 0 needs the condition's size (cond_dim)")
             self.aux = Probes(ActionProbe(cond_dim, len_traj_pred) if aux_action_weight > 0 else None,
                               GoalProbe(cond_dim) if aux_goal_weight > 0 else None)
+
+    def set_teacher(self, teacher: nn.Module) -> None:
+        """The frozen policy whose guided predictions the student learns (eval mode, no gradients)."""
+        self.teacher = teacher.eval().requires_grad_(False)
+
+    def distilled_noise(self, batch: dict[str, torch.Tensor], goal_mask: torch.Tensor, noisy: torch.Tensor,
+                        timesteps: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """The noise targets (N, L, 2) of guidance distillation: base + (G - 1) x the teacher's guidance
+        direction for the goal-conditioned rows, the drawn noise for the goal-masked ones (rows as
+        `noisy`, K per sample)."""
+        obs, goal = batch["obs_image"], batch["goal_image"]
+        n = obs.shape[0]
+        with torch.no_grad():
+            seen_or_masked = torch.cat([torch.zeros(n), torch.ones(n)]).to(obs.device)
+            cond = self.teacher.encode(torch.cat([obs, obs]), torch.cat([goal, goal]), seen_or_masked)
+            cond_goal, cond_masked = cond[:n], cond[n:]
+            if self.noise_draws > 1:
+                cond_goal = cond_goal.repeat_interleave(self.noise_draws, dim=0)
+                cond_masked = cond_masked.repeat_interleave(self.noise_draws, dim=0)
+            eps = self.teacher.predict_noise(torch.cat([noisy, noisy]), torch.cat([timesteps, timesteps]),
+                                             torch.cat([cond_goal, cond_masked])).float()
+            eps_goal, eps_masked = eps[: len(noisy)], eps[len(noisy) :]
+            base = eps_goal if self.distill_base == "teacher" else noise
+            guided = base + (self.distill_guidance - 1) * (eps_goal - eps_masked)
+        seen = goal_mask.repeat_interleave(self.noise_draws) < 0.5
+        return torch.where(seen[:, None, None], guided, noise)
 
     def draw(self, generator: torch.Generator, batch_size: int) -> dict[str, torch.Tensor]:
         draws = (self.noise_draws,) if self.noise_draws > 1 else ()
@@ -168,7 +207,12 @@ class DiffusionObjective(Objective):
             noise, timesteps = noise.flatten(0, 1), timesteps.flatten(0, 1)
         noisy = policy.noise_scheduler.add_noise(clean, noise, timesteps)
         noise_pred = policy.predict_noise(noisy, timesteps, draw_cond).float()
-        per_sample = F.mse_loss(noise_pred, noise, reduction="none").mean(dim=(1, 2))
+        target = noise
+        if self.distill_guidance != 1:
+            if self.teacher is None:
+                raise RuntimeError(f"distill_guidance={self.distill_guidance:g} needs a teacher (DiffusionObjective.set_teacher)")
+            target = self.distilled_noise(batch, draws["goal_mask"], noisy, timesteps, noise)
+        per_sample = F.mse_loss(noise_pred, target, reduction="none").mean(dim=(1, 2))
         if self.noise_draws > 1:
             per_sample = per_sample.reshape(-1, self.noise_draws).mean(dim=1)
         diffusion_loss = masked_mean(per_sample, batch["action_mask"].float(), weight_means["action"])
@@ -339,6 +383,8 @@ def _diffusion(config: Any) -> DiffusionObjective:
         cond_dim=config.policy.encoding_size,
         aux_goal_weight=config.train.aux_goal_weight,
         goal_scale=float(config.sampling.max_dist_cat),
+        distill_guidance=config.train.distill_guidance,
+        distill_base=config.train.distill_base,
     )
 
 
@@ -357,6 +403,9 @@ def build_objective(config: Any) -> Objective:
         if weight > 0 and objective != "diffusion":
             raise ValueError(f"{key}={weight} applies to diffusion policies (STRNet, NoMaD); "
                              f"this policy trains with the {objective!r} objective")
+    if config.train.distill_guidance != 1 and (objective != "diffusion" or not config.policy.capabilities.goal_masking):
+        raise ValueError(f"distill_guidance={config.train.distill_guidance:g} applies to DDPM policies that mask their goal "
+                         f"(STRNet, NoMaD); this {config.arch} policy trains with the {objective!r} objective")
     return OBJECTIVES.build(objective, config)
 
 

@@ -135,32 +135,42 @@ def initial_distance_bias(config: RunConfig) -> float | None:
     return (low + high) / 2
 
 
-def load_initial_weights(policy: nn.Module, config: RunConfig, source: str | Path) -> str:
-    """Copy the weights of the trained policy at `source` (`init_weights`) into the fresh `policy`; -> what was read.
+def load_matching_policy(config: RunConfig, source: str | Path, key: str) -> nn.Module:
+    """The trained policy at `source` (config key `key`), in eval mode.
 
-    The trained policy must be the run's architecture with the same model settings (every key of the
-    policy config, so that every tensor has its shape and means the same); a difference is an error
-    naming the keys and both values.
+    It must be the run's architecture with the same model settings (every key of the policy config, so
+    that every tensor has its shape and means the same); a difference is an error naming the keys and
+    both values.
     """
     from strnet.loading import is_training_output, load_policy
 
     path = Path(source)
     if not path.exists():
-        raise FileNotFoundError(f"init_weights={source}: not found (expected a strnet train run folder, checkpoint folder or weights file)")
+        raise FileNotFoundError(f"{key}={source}: not found (expected a strnet train run folder, checkpoint folder or weights file)")
     if not is_training_output(path):
-        raise ValueError(f"init_weights={source}: not written by strnet train (expected a run folder, checkpoint folder or "
+        raise ValueError(f"{key}={source}: not written by strnet train (expected a run folder, checkpoint folder or "
                          "weights file holding a policy_config)")
     trained = load_policy(path)
     if trained.arch != config.arch:
-        raise ValueError(f"init_weights={source} holds a {trained.arch} policy; this run trains {config.arch}")
+        raise ValueError(f"{key}={source} holds a {trained.arch} policy; this run trains {config.arch}")
     theirs, ours = dataclasses.asdict(trained.config), dataclasses.asdict(config.policy)
     differing = sorted(k for k in ours if theirs.get(k) != ours[k])
     if differing:
         listed = "; ".join(f"{k}: {theirs.get(k)!r} there, {ours[k]!r} here" for k in differing)
-        raise ValueError(f"init_weights={source}: its policy differs from this run's in {listed}")
-    policy.load_state_dict(trained.state_dict(), strict=True)
+        raise ValueError(f"{key}={source}: its policy differs from this run's in {listed}")
+    return trained
+
+
+def describe_source(trained: nn.Module) -> str:
     info = trained.checkpoint_info
     return f"{info['source']} (step {info['step']}, {info['weights']} weights)"
+
+
+def load_initial_weights(policy: nn.Module, config: RunConfig, source: str | Path) -> str:
+    """Copy the weights of the trained policy at `source` (`init_weights`) into the fresh `policy`; -> what was read."""
+    trained = load_matching_policy(config, source, "init_weights")
+    policy.load_state_dict(trained.state_dict(), strict=True)
+    return describe_source(trained)
 
 
 def say_on_main(ctx: distributed.DistContext, message: str) -> None:
@@ -395,6 +405,11 @@ def _train(config: RunConfig, run_dir: str | Path | None, resume: bool, ctx: dis
     apply_fast_step(policy, fast)
     say(f"training step: {fast.describe()}")
     objective = build_objective(config)
+    if tc.distill_guidance != 1:
+        key, source = ("distill_teacher", tc.distill_teacher) if tc.distill_teacher is not None else ("init_weights", tc.init_weights)
+        teacher = load_matching_policy(config, source, key).to(device)
+        objective.set_teacher(teacher)
+        say(f"guidance distillation: the teacher {describe_source(teacher)}, guidance {tc.distill_guidance:g}")
     step_module = TrainingStep(policy, objective)
     if step_module.aux is not None:
         step_module.aux.to(device)
