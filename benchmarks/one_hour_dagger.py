@@ -15,7 +15,8 @@ wall time; OUT/logs holds their output. The last run folder is the policy to ben
 
     .venv/bin/python benchmarks/one_hour_dagger.py --data data --out runs/hour_dagger \
         [--config cpu_strnet.yaml] [--minutes 30 15 15] [--steps 5600 2800 2800] [--lr 4e-4 2e-4 2e-4] \
-        [--scenes 200] [--seed-start 600000] [--workers 2] [--turn-speed 0] [--node-pairs] [--set KEY=VALUE ...]
+        [--scenes 200] [--seed-start 600000] [--workers 2] [--turn-speed 0] [--node-pairs] [--set KEY=VALUE ...] \
+        [--last-set KEY=VALUE ...]
     .venv/bin/strnet bench --policy runs/hour_dagger/train_2 --task basic --image-size 32 32 --out bench/hour_dagger
 
 --data is the folder of `strnet sim generate` (the README's 3,000-scene command). --node-pairs adds each
@@ -23,7 +24,9 @@ round's node pairs (`strnet.data.node_pairs`) to the fine-tunes as datasets of t
 each stage's `max_minutes` and --steps its `max_steps`, whichever comes first ends the stage; the presets'
 lr decays over the stage's minutes (`schedule_over: minutes`). The chains of docs/cpu_recipe.md ran
 before that, with the cosine over --steps (140-190 steps of 32 per minute were measured on both cores of
-the 2-core machine): `--set schedule_over=steps` reproduces them.
+the 2-core machine): `--set schedule_over=steps` reproduces them. --last-set applies to the last stage only: with
+`distill_guidance=2 distill_base=noise` it distils classifier-free guidance from the stage before (its
+teacher is its `init_weights`) while it fine-tunes on the DAgger data.
 """
 
 from __future__ import annotations
@@ -85,6 +88,9 @@ def main() -> None:
                         help="each round also collects its drives' node pairs (sim dagger --node-pairs) for the fine-tunes")
     parser.add_argument("--set", dest="overrides", nargs="*", default=[], metavar="KEY=VALUE",
                         help="more training config overrides, for every stage")
+    parser.add_argument("--last-set", dest="last_overrides", nargs="*", default=[], metavar="KEY=VALUE",
+                        help="training config overrides for the last stage only (after --set), e.g. "
+                             "distill_guidance=2 distill_base=noise: guidance distillation from the stage before")
     args = parser.parse_args()
     stages = len(args.minutes)
     if len(args.steps) != stages or len(args.lr) != stages:
@@ -132,6 +138,8 @@ def main() -> None:
                 *args.overrides]
         if stage > 0:
             keys.append(f"init_weights={out / f'train_{stage - 1}'}")
+        if stage == stages - 1:
+            keys += args.last_overrides
         launcher = ([str(bin_dir / "torchrun"), "--nproc_per_node", str(args.procs), "-m", "strnet.cli"]
                     if args.procs > 1 else [str(bin_dir / "strnet")])
         if (run_dir / "config.yaml").exists():
