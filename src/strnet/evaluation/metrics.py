@@ -177,19 +177,13 @@ class DistanceToGoal(Measure):
 
 
 @MEASURES.register("closest_approach")
-class ClosestApproach(Measure):
+class ClosestApproach(DistanceToGoal):
     """The smallest distance to the goal over the episode, its start included."""
 
     name = "closest_approach"
 
-    def reset(self, episode: Any, start: np.ndarray) -> None:
-        self.closest = float(np.linalg.norm(np.asarray(start)[:2] - np.asarray(episode.goal)[:2]))
-
     def update(self, step: StepRecord) -> None:
-        self.closest = min(self.closest, step.distance_to_goal)
-
-    def value(self) -> float:
-        return self.closest
+        self.distance = min(self.distance, step.distance_to_goal)
 
 
 @MEASURES.register("success")
