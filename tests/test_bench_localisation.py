@@ -171,6 +171,9 @@ def test_bench_cli_refuses_an_arrival_threshold_for_reference_agents(tmp_path, c
     rc = main(["bench", "--policy", "expert", "--arrival-threshold", "3", "--episodes", "1", "--out", str(tmp_path / "b"),
                "--no-progress"])
     assert rc == 2 and "--arrival-threshold applies to a learned policy" in capsys.readouterr().err
+    rc = main(["bench", "--policy", "expert", "--arrival-confirmations", "2", "--episodes", "1", "--out", str(tmp_path / "b"),
+               "--no-progress"])
+    assert rc == 2 and "--arrival-confirmations applies to a learned policy" in capsys.readouterr().err
     rc = main(["bench", "--policy", "random", "--close-threshold", "inf", "--episodes", "1", "--out", str(tmp_path / "b"),
                "--no-progress"])
     assert rc == 2 and "--close-threshold applies to a learned policy" in capsys.readouterr().err
@@ -205,9 +208,9 @@ def test_agent_label_names_the_options_that_are_not_the_reference():
 
     assert agent_label("runs/a", NavigationConfig()) == "a, learned localisation"
     label = agent_label("runs/a", NavigationConfig(close_threshold=float("inf"), arrival_threshold=3.0, radius=2, lookahead=1,
-                                                   backtrack=1, waypoint_index=4))
-    assert label == ("a, learned localisation, radius 2, close threshold inf, arrival below distance 3, at most 1 node(s) back, "
-                     "subgoal 1 node(s) further, waypoint 4 followed")
+                                                   backtrack=1, waypoint_index=4, arrival_confirmations=2))
+    assert label == ("a, learned localisation, radius 2, close threshold inf, arrival below distance 3, arrival at 2 decisions "
+                     "in a row, at most 1 node(s) back, subgoal 1 node(s) further, waypoint 4 followed")
 
 
 @pytest.mark.slow
@@ -216,11 +219,12 @@ def test_bench_cli_passes_the_navigation_options(tmp_path):
     out = tmp_path / "bench"
     rc = main(["bench", "--policy", str(checkpoint), "--task", "basic", "--env", "outdoor", "--episodes", "1", "--out", str(out),
                "--image-size", "32", "32", "--num-samples", "2", "--plots", "0", "--close-threshold", "inf",
-               "--arrival-threshold", "2.5", "--backtrack", "1", "--lookahead", "1", "--waypoint-index", "5", "--no-progress"])
+               "--arrival-threshold", "2.5", "--arrival-confirmations", "3", "--backtrack", "1", "--lookahead", "1",
+               "--waypoint-index", "5", "--no-progress"])
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["title"].endswith("learned localisation, close threshold inf, arrival below distance 2.5, at most 1 node(s) "
-                                     "back, subgoal 1 node(s) further, waypoint 5 followed")
+    assert summary["title"].endswith("learned localisation, close threshold inf, arrival below distance 2.5, arrival at 3 "
+                                     "decisions in a row, at most 1 node(s) back, subgoal 1 node(s) further, waypoint 5 followed")
     assert len((out / "episodes.jsonl").read_text().splitlines()) == 1
 
 

@@ -142,6 +142,29 @@ def test_arrival_threshold_needs_the_last_node_close():
         NavigatorConfig(arrival_threshold=-1)
 
 
+def test_arrival_confirmations_need_the_rule_at_consecutive_decisions():
+    """With arrival_confirmations=2 one decision at the last node is not arrival: a frame that puts the
+    arg-min on the last node, then one that does not, resets the count; two in a row arrive."""
+    topomap = Topomap.from_frames([_level(i) for i in range(6)])
+    reference = Navigator(LineBackend(), NavigatorConfig(radius=5, close_threshold=0.0))
+    reference.reset(topomap)
+    assert reference.step(_level(5)).reached  # the reference stops at the first decision at the last node
+    patient = Navigator(LineBackend(), NavigatorConfig(radius=5, close_threshold=0.0, arrival_confirmations=2))
+    patient.reset(topomap)
+    readings = [patient.step(_level(level)) for level in (5, 3, 5, 5)]
+    assert [d.closest_node for d in readings] == [5, 3, 5, 5]
+    assert [d.reached for d in readings] == [False, False, False, True]
+    assert readings[0].subgoal == 5  # unconfirmed, the robot follows the last node
+    patient.reset(topomap)  # a new goal starts the count again
+    assert not patient.step(_level(5)).reached
+    image_goal = Navigator(LineBackend(), NavigatorConfig(close_threshold=1.0, arrival_confirmations=3))
+    image_goal.reset(_level(2))
+    assert [image_goal.step(_level(2)).reached for _ in range(3)] == [False, False, True]
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="arrival_confirmations"):
+            NavigatorConfig(arrival_confirmations=bad)
+
+
 def test_subgoal_hook_perturbs_the_subgoal():
     topomap = Topomap.from_frames([_level(i) for i in range(10)])
     seen = []
@@ -272,10 +295,11 @@ def test_robot_commands_take_the_arrival_threshold_and_backtrack(tmp_path):
     parser = argparse.ArgumentParser()
     add_node_arguments(parser)
     checkpoint = save_checkpoint(tiny_policy("strnet"), tmp_path / "strnet")
-    config = build_navigator(parser.parse_args([str(checkpoint), "--arrival-threshold", "3", "--backtrack", "1"]))[0].config
-    assert (config.arrival_threshold, config.backtrack) == (3.0, 1)
+    config = build_navigator(parser.parse_args([str(checkpoint), "--arrival-threshold", "3", "--backtrack", "1",
+                                                "--arrival-confirmations", "2"]))[0].config
+    assert (config.arrival_threshold, config.backtrack, config.arrival_confirmations) == (3.0, 1, 2)
     config = build_navigator(parser.parse_args([str(checkpoint)]))[0].config
-    assert (config.arrival_threshold, config.backtrack) == (None, None)
+    assert (config.arrival_threshold, config.backtrack, config.arrival_confirmations) == (None, None, 1)
     cli = argparse.ArgumentParser()
     register(cli.add_subparsers(dest="command"))
     navigate = ["navigate", "--checkpoint", str(checkpoint), "--replay", "frames", "--out", "out"]

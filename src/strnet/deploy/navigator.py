@@ -18,6 +18,10 @@ Reference semantics (visualnav-transformer `deployment/src/navigate.py`, `explor
   node's predicted distance below it, the goal image's rule applied to the last node. The reference's
   rule stops wherever the arg-min first lands on the last node, which with a window of 2 * radius + 1
   nodes can be up to `radius` nodes short of the goal.
+- `arrival_confirmations` (our option; 1 is the reference): arrival needs the arrival rule (the topomap's
+  or the goal image's) to hold at this many consecutive decisions; until then the robot keeps
+  following the subgoal. Arrival is the one decision that cannot be taken back, so one misread frame
+  that puts the arg-min on the last node from a few nodes short ends the run there.
 - `backtrack` (our option; None is the reference): with the distance head localising on a topomap, the
   window reaches at most this many nodes behind the furthest node localised so far (it still reaches
   `radius` ahead). The reference's window reaches `radius` nodes behind the last closest node, so one
@@ -82,6 +86,7 @@ class NavigatorConfig:
     close_threshold: float = 3.0
     goal_threshold: float | None = None  # image-goal stop distance; None means close_threshold
     arrival_threshold: float | None = None  # topomap: arrival also needs the last node's distance below it
+    arrival_confirmations: int = 1  # arrival needs its rule to hold at this many consecutive decisions
     lookahead: int = 0  # topomap: the subgoal this many nodes beyond the reference's (clipped to the window)
     backtrack: int | None = None  # topomap: the window at most this many nodes behind the furthest closest node
     waypoint_index: int = 2
@@ -98,6 +103,8 @@ class NavigatorConfig:
             self.robot = RobotConfig.from_mapping(self.robot)
         if not isinstance(self.radius, int) or self.radius < 0:
             raise ValueError(f"NavigatorConfig: radius={self.radius!r} must be an integer >= 0")
+        if isinstance(self.arrival_confirmations, bool) or not isinstance(self.arrival_confirmations, int) or self.arrival_confirmations < 1:
+            raise ValueError(f"NavigatorConfig: arrival_confirmations={self.arrival_confirmations!r} must be an integer >= 1")
         if isinstance(self.lookahead, bool) or not isinstance(self.lookahead, int) or self.lookahead < 0:
             raise ValueError(f"NavigatorConfig: lookahead={self.lookahead!r} must be an integer >= 0")
         if self.backtrack is not None and (isinstance(self.backtrack, bool) or not isinstance(self.backtrack, int) or self.backtrack < 0):
@@ -185,6 +192,7 @@ class Navigator:
         self.topomap = None
         self.closest_node = 0
         self.furthest_node = 0  # the furthest closest node of this goal, for `backtrack`
+        self.arrival_streak = 0  # consecutive decisions at which the arrival rule held, for `arrival_confirmations`
         self.steps = 0
         self.last_timings: dict[str, float] = {}  # seconds of the last step: "localise", "sample"
         self.reset(None)
@@ -212,6 +220,7 @@ class Navigator:
             self.task = "image_goal"
             self.goal_frames = prepare_frame(goal, size, "goal image", self.config.crop)[None]
         self.closest_node = self.furthest_node = int(start_node)
+        self.arrival_streak = 0
 
     def reset(self, goal: Any = None, start_node: int = 0, seed: int | None = None) -> None:
         """Clear the frame context and set the goal; a seed also re-seeds the sampler."""
@@ -306,6 +315,8 @@ class Navigator:
             else:
                 threshold = config.goal_threshold if config.goal_threshold is not None else config.close_threshold
                 reached = bool(distances[0] < threshold)
+            self.arrival_streak = self.arrival_streak + 1 if reached else 0
+            reached = self.arrival_streak >= config.arrival_confirmations
         decision = Decision(step=step, ready=True, task=self.task, distances=distances, window=window,
                             closest_node=self._closest_or_none(), subgoal=subgoal, reached=bool(reached))
         return decision, cond, subgoal_index, started

@@ -197,6 +197,8 @@ def add_topomap_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--arrival-threshold", type=float, default=defaults.arrival_threshold,
                         help="arrival also needs the last node's predicted distance below this (default: the reference's "
                              "rule, the last node being the closest)")
+    parser.add_argument("--arrival-confirmations", type=int, default=defaults.arrival_confirmations, metavar="N",
+                        help="arrival needs its rule to hold at N consecutive decisions (default: the reference's 1)")
     parser.add_argument("--backtrack", type=int, default=defaults.backtrack,
                         help="learned localisation: search no further than this many nodes behind the furthest closest "
                              "node so far (default: the reference's window, --radius behind the closest node)")
@@ -231,7 +233,7 @@ def build_navigator(args: argparse.Namespace):
         args.robot_config, radius=args.radius, close_threshold=args.close_threshold,
         waypoint_index=args.waypoint, num_samples=args.num_samples, crop=getattr(args, "crop", "4:3"),
         guidance=getattr(args, "guidance", 1.0), arrival_threshold=getattr(args, "arrival_threshold", None),
-        backtrack=getattr(args, "backtrack", None),
+        backtrack=getattr(args, "backtrack", None), arrival_confirmations=getattr(args, "arrival_confirmations", 1),
     )
     goal: Any = None
     if getattr(args, "topomap", None):

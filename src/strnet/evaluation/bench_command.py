@@ -48,7 +48,7 @@ def register(subparsers) -> None:
                         "eps_masked) (1: none, the reference; DDPM policies that mask their goal: strnet, nomad)")
     p.add_argument("--localisation", default="learned", choices=LOCALISATION_MODES,
                    help="policy agents: closest node from the distance head (learned) or the simulator's pose (oracle)")
-    add_topomap_arguments(p)  # policy agents: --radius, --close-threshold, --arrival-threshold, --backtrack
+    add_topomap_arguments(p)  # policy agents: --radius, --close-threshold, --arrival-threshold/-confirmations, --backtrack
     p.add_argument("--lookahead", type=int, default=0,
                    help="policy agents: the subgoal this many nodes beyond the reference's choice (clipped to the window; "
                         "0: the reference's subgoal)")
@@ -135,7 +135,8 @@ def run(args) -> int:
     policy = None if args.policy in AGENTS else load_navigation_policy(args.policy, args.arch, args.device)
     navigation = NavigationConfig(num_samples=args.num_samples, localisation=args.localisation, sample_choice=args.sample_choice,
                                   guidance=args.guidance, radius=args.radius, close_threshold=args.close_threshold,
-                                  arrival_threshold=args.arrival_threshold, lookahead=args.lookahead, backtrack=args.backtrack,
+                                  arrival_threshold=args.arrival_threshold, arrival_confirmations=args.arrival_confirmations,
+                                  lookahead=args.lookahead, backtrack=args.backtrack,
                                   waypoint_index=args.waypoint_index)
     if args.batch_episodes > 1:
         from strnet.evaluation.batched_runner import build_agents, run_tasks_batched

@@ -74,7 +74,7 @@ def refuse_policy_options(spec: str, navigation: NavigationConfig) -> None:
         raise ValueError(f"--sample-choice {sample_choice} applies to a learned policy; the {spec!r} agent samples nothing")
     if navigation.guidance != NavigationConfig.guidance:
         raise ValueError(f"--guidance {navigation.guidance:g} applies to a learned policy; the {spec!r} agent samples nothing")
-    for key in ("radius", "close_threshold", "arrival_threshold", "lookahead", "backtrack"):
+    for key in ("radius", "close_threshold", "arrival_threshold", "arrival_confirmations", "lookahead", "backtrack"):
         if getattr(navigation, key) != getattr(NavigationConfig, key):  # the dataclass field's default
             flag = "--" + key.replace("_", "-")
             raise ValueError(f"{flag} applies to a learned policy's topological-map navigation; the {spec!r} agent does not use it")
@@ -93,6 +93,8 @@ def agent_label(spec: str, navigation: NavigationConfig) -> str:
         label += f", close threshold {navigation.close_threshold:g}"
     if navigation.arrival_threshold is not None:
         label += f", arrival below distance {navigation.arrival_threshold:g}"
+    if navigation.arrival_confirmations != NavigationConfig.arrival_confirmations:
+        label += f", arrival at {navigation.arrival_confirmations} decisions in a row"
     if navigation.backtrack is not None:
         label += f", at most {navigation.backtrack} node(s) back"
     if navigation.lookahead:
