@@ -101,6 +101,7 @@ def test_learned_agent_records_its_mode_and_its_closest_nodes_against_the_true_o
         node = nearest_node(np.array(pose), episode.nodes, node, agent.navigation.radius)
         expected.append(node)
     assert record["true_nodes"] == expected
+    assert record["true_nodes_short"] == len(episode.nodes) - 1 - expected[-1]
     assert record["closest_at_true"] == pytest.approx(np.mean(np.array(decided) == np.array(expected)))
     assert record["closest_ahead"] == pytest.approx(np.mean(np.array(decided) > np.array(expected)))
     assert record["localisation_radius"] == agent.navigation.radius  # the window the true node was tracked in
@@ -116,6 +117,7 @@ def test_closed_loop_trace_counts_the_steps_ahead_and_skips_the_unready_ones():
     poses = np.array([[0.1, 0.0, 0.0], [0.9, 0.0, 0.0], [1.2, 0.0, 1.0], [2.1, 0.0, -0.5], [2.9, 0.0, 0.0]])
     trace = closed_loop_trace(poses, nodes, [-1, 1, 3, 1], radius=4)  # decisions at the first four poses
     assert trace["true_nodes"] == [0, 1, 1, 2]
+    assert trace["true_nodes_short"] == 1  # the last decision's true node is the one before the last node
     assert trace["closest_at_true"] == pytest.approx(1 / 3) and trace["closest_ahead"] == pytest.approx(1 / 3)
     # the decision at pose 2 faces 57 deg from node 1's heading: away; the other two at the true node or not
     assert trace["facing_away"] == pytest.approx(1 / 3) and trace["closest_at_true_facing"] == pytest.approx(1 / 2)
@@ -304,3 +306,23 @@ def test_no_label_where_the_goal_cannot_be_reached():
     labels = LabelAgent()
     labels.field, labels.robot = agent.field, RobotConfig()
     assert labels.act({"pose": pocket}) == (0.0, 0.0)
+
+
+def test_summary_sorts_missed_goals_by_where_the_robot_really_stopped():
+    def record(failure, short):
+        return {"task": "basic", "env": "indoor", "success": failure is None, "failure": failure, "steps": 10,
+                "collisions": 0, "path_length": 3.0, "spl": 0.0 if failure else 1.0, "agent_time_s": 1.0,
+                "sim_time_s": 1.0, "closest_at_true": 0.5, "closest_ahead": 0.1, "facing_away": 0.0,
+                "true_nodes_short": short}
+
+    records = [record("missed_goal", 0), record("missed_goal", 1), record("missed_goal", 2), record("missed_goal", 9),
+               record("missed_goal", 5), record("timeout", 7), record(None, 0)]
+    rows = summary_table(records)
+    assert rows[0]["missed_at_goal_nodes"] == 2 and rows[0]["missed_early"] == 3  # the timeout counts in neither
+    assert rows[0]["failures"]["missed_goal"] == 5
+    table = summary_markdown(rows)
+    assert "Missed goals at the goal's nodes / early |" in table and "| 2 / 3 |" in table
+    oracle = [{k: v for k, v in r.items() if k not in ("closest_at_true", "closest_ahead", "facing_away", "true_nodes_short")}
+              for r in records]
+    assert "missed_early" not in summary_table(oracle)[0]  # no trace, no column
+    assert "Missed goals at" not in summary_markdown(summary_table(oracle))

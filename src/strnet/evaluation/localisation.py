@@ -272,7 +272,9 @@ def closed_loop_trace(poses: np.ndarray, node_poses: np.ndarray, closest_nodes: 
     same window). -> the per-step true nodes, `closest_at_true` (fraction of the localised decisions
     whose closest node is the true one), `closest_ahead` (fraction whose closest node lies ahead of
     it along the map), `facing_away` (fraction taken facing more than FACING_AWAY_DEG from the true
-    node's heading, `heading_offsets`) and `closest_at_true_facing` (`closest_at_true` over the others)."""
+    node's heading, `heading_offsets`), `closest_at_true_facing` (`closest_at_true` over the others)
+    and `true_nodes_short` (how many nodes the true node of the last decision lies before the map's
+    last node: where a declared arrival really was; -1 without decisions)."""
     true, previous = [], 0
     for pose in np.asarray(poses, dtype=np.float64)[: len(closest_nodes)]:
         previous = nearest_node(pose, node_poses, previous, radius)
@@ -284,6 +286,7 @@ def closed_loop_trace(poses: np.ndarray, node_poses: np.ndarray, closest_nodes: 
     hits = learned == truth
     nan = float("nan")
     return {"true_nodes": true,
+            "true_nodes_short": len(node_poses) - 1 - true[-1] if true else -1,
             "closest_at_true": float(np.mean(hits)) if len(truth) else nan,
             "closest_ahead": float(np.mean(learned > truth)) if len(truth) else nan,
             "facing_away": float(np.mean(away)) if len(truth) else nan,

@@ -7,7 +7,9 @@ localisation mode ("learned", "oracle", or None for agents that do not localise 
 oracle mode, `learned_top1` (how often the distance head would have picked the true node) and the
 followed waypoints' bearing error against their labels beside the labels' own bearing (what driving
 straight ahead would miss by; `strnet.evaluation.policy_agent`), and in learned mode how often the
-closest node was the true one and how often it ran ahead of it.
+closest node was the true one and how often it ran ahead of it, and where its missed goals stopped:
+with the true node the map's last or the one before it (the arrival rule met beside the route), or
+further back (arrival declared early: the distance head read the goal too soon).
 """
 
 from __future__ import annotations
@@ -24,6 +26,9 @@ ORACLE_FIGURES = ("learned_top1", "label_bearing_error_deg", "label_bearing_deg"
 # The same for learned-localisation episodes: the closest node against the true one, and how often the
 # robot faced away from it; `closest_at_true_facing` is averaged over the steps facing the map only.
 LEARNED_FIGURES = ("closest_at_true", "closest_ahead", "facing_away")
+# A missed goal whose last decision's true node was at most this many nodes before the map's last one
+# stopped at the goal's nodes; one further back declared arrival early.
+MISSED_AT_GOAL_NODES = 1
 
 
 def summary_table(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -43,6 +48,10 @@ def summary_table(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                       if not math.isnan(r.get("closest_at_true_facing", math.nan))]
             weight = sum(w for _, w in facing)
             row["closest_at_true_facing"] = float(sum(v * w for v, w in facing) / weight) if weight > 0 else math.nan
+        missed = [r["true_nodes_short"] for r in group if r.get("failure") == "missed_goal" and "true_nodes_short" in r]
+        if any("true_nodes_short" in r for r in group):
+            row["missed_at_goal_nodes"] = sum(1 for short in missed if short <= MISSED_AT_GOAL_NODES)
+            row["missed_early"] = sum(1 for short in missed if short > MISSED_AT_GOAL_NODES)
         agent_s = sum(r["agent_time_s"] for r in group)
         sim_s = sum(r["sim_time_s"] for r in group)
         row["steps"] = steps
@@ -65,19 +74,22 @@ def summary_markdown(rows: Sequence[dict[str, Any]], title: str = "") -> str:
     of the goal (records without `closest_approach`, from older runs, leave the column out); with
     oracle localisation the last columns give the distance head's top-1 over the steps
     and the followed waypoints' bearing error against their labels, beside the labels' mean bearing; with
-    learned localisation, the steps whose closest node was the true node and those whose was ahead of it."""
+    learned localisation, the steps whose closest node was the true node and those whose was ahead of it,
+    and the missed goals that stopped at the goal's nodes against those declared early."""
     lines = [f"### {title}", ""] if title else []
     top1 = any("learned_top1" in r for r in rows)
     bearing = any("label_bearing_error_deg" in r for r in rows)
     trace = any("closest_at_true" in r for r in rows)
     near = any("near_misses" in r for r in rows)
+    missed = any("missed_early" in r for r in rows)
     lines += [
         "| Task | Env | Episodes | SR (%) | Collisions | Path length (m) | SPL | Control steps/s |"
         + (f" Near misses (failed within {NEAR_MISS_FACTOR:g} success radii) |" if near else "")
         + (" Learned top-1 (%) |" if top1 else "") + (" Bearing error / label bearing (deg) |" if bearing else "")
-        + (" Closest node at true / ahead (%) | Facing away / closest at true facing the map (%) |" if trace else ""),
+        + (" Closest node at true / ahead (%) | Facing away / closest at true facing the map (%) |" if trace else "")
+        + (" Missed goals at the goal's nodes / early |" if missed else ""),
         "|---|---|---:|---:|---:|---:|---:|---:|" + ("---:|" if near else "") + ("---:|" if top1 else "") + ("---:|" if bearing else "")
-        + ("---:|---:|" if trace else ""),
+        + ("---:|---:|" if trace else "") + ("---:|" if missed else ""),
     ]
     for r in rows:
         pl = "-" if math.isnan(r["path_length_mean"]) else f"{r['path_length_mean']:.2f} ± {r['path_length_std']:.2f}"
@@ -89,6 +101,7 @@ def summary_markdown(rows: Sequence[dict[str, Any]], title: str = "") -> str:
             + (f" {_fmt(r.get('label_bearing_error_deg'), '.1f')} / {_fmt(r.get('label_bearing_deg'), '.1f')} |" if bearing else "")
             + (f" {_pct(r.get('closest_at_true'))} / {_pct(r.get('closest_ahead'))} |"
                f" {_pct(r.get('facing_away'))} / {_pct(r.get('closest_at_true_facing'))} |" if trace else "")
+            + (f" {r.get('missed_at_goal_nodes', '-')} / {r.get('missed_early', '-')} |" if missed else "")
         )
     return "\n".join(lines) + "\n"
 
