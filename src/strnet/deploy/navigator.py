@@ -78,6 +78,11 @@ MODES = ("cached", "uncached", "reference")
 SAMPLE_CHOICES = ("first", "mean")
 
 
+def _is_count(value: Any, minimum: int) -> bool:
+    """An int (not a bool) of at least `minimum`."""
+    return isinstance(value, int) and not isinstance(value, bool) and value >= minimum
+
+
 @dataclass
 class NavigatorConfig:
     """Deployment arguments of the reference navigate.py plus the robot.yaml keys."""
@@ -103,11 +108,11 @@ class NavigatorConfig:
             self.robot = RobotConfig.from_mapping(self.robot)
         if not isinstance(self.radius, int) or self.radius < 0:
             raise ValueError(f"NavigatorConfig: radius={self.radius!r} must be an integer >= 0")
-        if isinstance(self.arrival_confirmations, bool) or not isinstance(self.arrival_confirmations, int) or self.arrival_confirmations < 1:
+        if not _is_count(self.arrival_confirmations, 1):
             raise ValueError(f"NavigatorConfig: arrival_confirmations={self.arrival_confirmations!r} must be an integer >= 1")
-        if isinstance(self.lookahead, bool) or not isinstance(self.lookahead, int) or self.lookahead < 0:
+        if not _is_count(self.lookahead, 0):
             raise ValueError(f"NavigatorConfig: lookahead={self.lookahead!r} must be an integer >= 0")
-        if self.backtrack is not None and (isinstance(self.backtrack, bool) or not isinstance(self.backtrack, int) or self.backtrack < 0):
+        if self.backtrack is not None and not _is_count(self.backtrack, 0):
             raise ValueError(f"NavigatorConfig: backtrack={self.backtrack!r} must be an integer >= 0, or None")
         if isinstance(self.close_threshold, bool) or not isinstance(self.close_threshold, (int, float)) or self.close_threshold < 0:
             raise ValueError(f"NavigatorConfig: close_threshold={self.close_threshold!r} must be a number >= 0")

@@ -48,8 +48,8 @@ def summary_table(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                       if not math.isnan(r.get("closest_at_true_facing", math.nan))]
             weight = sum(w for _, w in facing)
             row["closest_at_true_facing"] = float(sum(v * w for v, w in facing) / weight) if weight > 0 else math.nan
-        missed = [r["true_nodes_short"] for r in group if r.get("failure") == "missed_goal" and "true_nodes_short" in r]
         if any("true_nodes_short" in r for r in group):
+            missed = [r["true_nodes_short"] for r in group if r.get("failure") == "missed_goal" and "true_nodes_short" in r]
             row["missed_at_goal_nodes"] = sum(1 for short in missed if short <= MISSED_AT_GOAL_NODES)
             row["missed_early"] = sum(1 for short in missed if short > MISSED_AT_GOAL_NODES)
         agent_s = sum(r["agent_time_s"] for r in group)
