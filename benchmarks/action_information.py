@@ -8,6 +8,12 @@ split stacked as channels, then scores the end point on the run's test split:
     python benchmarks/action_information.py runs/strnet_3k --inputs goal      # current frame + goal
     python benchmarks/action_information.py runs/strnet_3k --inputs all       # context frames + goal
     python benchmarks/action_information.py runs/strnet_3k --inputs goal --trunk convnet-small-2x2
+    python benchmarks/action_information.py runs/strnet_3k --inputs goal --target distance
+
+With `--target distance` it regresses the temporal-distance label instead (every sample, negatives
+included, as the distance head sees them) and prints its R^2 and Spearman correlation on the test
+samples: how much of the localisation signal the images hold. `--image-size W H` overrides the run's
+image size (the data's frames are resized to it), so one dataset rendered large compares sizes.
 
 It prints the end-point R^2 and the R^2 of the end point's lateral coordinate (where a turn shows)
 every 1,000 steps. Set against `strnet eval`'s `cond_endpoint_r2` (the same end point regressed from a
@@ -25,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import yaml
+from scipy.stats import spearmanr
 from torch import nn
 from torch.utils.data import DataLoader, Subset
 
@@ -42,14 +49,39 @@ def stack(batch: dict, inputs: str) -> torch.Tensor:
 
 
 class StackedRegressor(nn.Module):
-    def __init__(self, in_channels: int, horizon: int, trunk: str = "convnet-small") -> None:
+    """A trunk and an MLP from stacked images to `outputs` values."""
+
+    def __init__(self, in_channels: int, outputs: int, trunk: str = "convnet-small") -> None:
         super().__init__()
-        self.horizon = horizon
         self.trunk = build_trunk(trunk, in_channels, group_norm=False, dropout=False)
-        self.head = nn.Sequential(nn.Linear(self.trunk.num_features, 256), nn.ReLU(), nn.Linear(256, 2 * horizon))
+        self.head = nn.Sequential(nn.Linear(self.trunk.num_features, 256), nn.ReLU(), nn.Linear(256, outputs))
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        return self.head(self.trunk(images)).view(-1, self.horizon, 2)
+        return self.head(self.trunk(images))
+
+
+def training_loss(model: nn.Module, batch: dict, inputs: str, target: str) -> torch.Tensor:
+    """MSE on the action samples' waypoints, or on every sample's distance label."""
+    prediction = model(stack(batch, inputs))
+    if target == "distance":
+        return ((prediction[:, 0] - batch["distance"].float()) ** 2).mean()
+    keep = batch["action_mask"]
+    error = ((prediction.view(len(keep), -1, 2) - batch["actions"][..., :2]) ** 2).mean(dim=(1, 2))
+    return (error * keep).sum() / keep.sum().clamp(min=1)
+
+
+def distance_scores(model: nn.Module, loader: DataLoader, inputs: str) -> tuple[float, float]:
+    """R^2 and Spearman correlation of the predicted against the labelled distance."""
+    model.eval()
+    predictions, labels = [], []
+    with torch.no_grad():
+        for batch in loader:
+            predictions.append(model(stack(batch, inputs))[:, 0])
+            labels.append(batch["distance"].float())
+    model.train()
+    pred, label = torch.cat(predictions).numpy(), torch.cat(labels).numpy()
+    r2 = 1 - ((pred - label) ** 2).mean() / label.var()
+    return float(r2), float(spearmanr(pred, label).statistic)
 
 
 def end_point_r2(model: nn.Module, loader: DataLoader, inputs: str) -> tuple[float, float]:
@@ -58,7 +90,8 @@ def end_point_r2(model: nn.Module, loader: DataLoader, inputs: str) -> tuple[flo
     with torch.no_grad():
         for batch in loader:
             keep = batch["action_mask"] > 0
-            predictions.append(model(stack(batch, inputs))[keep][:, -1])
+            prediction = model(stack(batch, inputs)).view(len(keep), -1, 2)
+            predictions.append(prediction[keep][:, -1])
             labels.append(batch["actions"][keep][:, -1, :2])
     model.train()
     pred, label = torch.cat(predictions), torch.cat(labels)
@@ -71,7 +104,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run", type=Path, help="a strnet training run folder (its config.yaml names the data)")
     parser.add_argument("--inputs", choices=["context", "goal", "all"], default="all")
+    parser.add_argument("--target", choices=["actions", "distance"], default="actions")
     parser.add_argument("--trunk", default="convnet-small", help="the image trunk (an obs_encoder name)")
+    parser.add_argument("--image-size", type=int, nargs=2, metavar=("W", "H"), help="override the run's image size")
     parser.add_argument("--steps", type=int, default=6000)
     parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--lr", type=float, default=3e-4)
@@ -80,29 +115,36 @@ def main() -> None:
     args = parser.parse_args()
 
     torch.manual_seed(args.seed)
-    config = RunConfig.from_mapping(yaml.safe_load((args.run / "config.yaml").read_text()), source=str(args.run))
+    raw = yaml.safe_load((args.run / "config.yaml").read_text())
+    if args.image_size:
+        raw["image_size"] = list(args.image_size)
+    config = RunConfig.from_mapping(raw, source=str(args.run))
     train = build_datasets(config.datasets, config.sampling, "train")
     test = build_datasets(config.datasets, config.sampling, "test")
     chosen = np.random.default_rng(args.seed).choice(len(test), min(args.test_samples, len(test)), replace=False)
     test_loader = DataLoader(Subset(test, chosen.tolist()), batch_size=100)
     channels = stack(next(iter(test_loader)), args.inputs).shape[1]
-    model = StackedRegressor(channels, config.sampling.len_traj_pred, args.trunk)
+    outputs = 1 if args.target == "distance" else 2 * config.sampling.len_traj_pred
+    model = StackedRegressor(channels, outputs, args.trunk)
     optimiser = torch.optim.AdamW(model.parameters(), args.lr)
     loader = DataLoader(train, batch_size=args.batch_size, shuffle=True, generator=torch.Generator().manual_seed(args.seed))
     start, step = time.time(), 0
     while step < args.steps:
         for batch in loader:
-            keep = batch["action_mask"]
-            error = ((model(stack(batch, args.inputs)) - batch["actions"][..., :2]) ** 2).mean(dim=(1, 2))
-            loss = (error * keep).sum() / keep.sum().clamp(min=1)
+            loss = training_loss(model, batch, args.inputs, args.target)
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
             step += 1
             if step % 1000 == 0 or step == args.steps:
-                total, lateral = end_point_r2(model, test_loader, args.inputs)
-                print(f"{args.inputs}, {args.trunk}: step {step}, test end-point R^2 {total:.3f}, lateral R^2 {lateral:.3f} "
-                      f"({time.time() - start:.0f} s)", flush=True)
+                size = "x".join(str(v) for v in config.sampling.image_size)
+                if args.target == "distance":
+                    r2, rho = distance_scores(model, test_loader, args.inputs)
+                    scores = f"test distance R^2 {r2:.3f}, Spearman {rho:.3f}"
+                else:
+                    total, lateral = end_point_r2(model, test_loader, args.inputs)
+                    scores = f"test end-point R^2 {total:.3f}, lateral R^2 {lateral:.3f}"
+                print(f"{args.inputs}, {args.trunk}, {size}: step {step}, {scores} ({time.time() - start:.0f} s)", flush=True)
             if step >= args.steps:
                 break
 

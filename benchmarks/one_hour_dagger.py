@@ -16,7 +16,7 @@ wall time; OUT/logs holds their output. The last run folder is the policy to ben
     .venv/bin/python benchmarks/one_hour_dagger.py --data data --out runs/hour_dagger \
         [--config cpu_strnet.yaml] [--minutes 30 15 15] [--steps 5600 2800 2800] [--lr 4e-4 2e-4 2e-4] \
         [--scenes 200] [--seed-start 600000] [--workers 2] [--turn-speed 0] [--node-pairs] [--set KEY=VALUE ...] \
-        [--last-set KEY=VALUE ...]
+        [--tune-set KEY=VALUE ...] [--last-set KEY=VALUE ...]
     .venv/bin/strnet bench --policy runs/hour_dagger/train_2 --task basic --image-size 32 32 --out bench/hour_dagger
 
 --data is the folder of `strnet sim generate` (the README's 3,000-scene command). --node-pairs adds each
@@ -26,7 +26,9 @@ lr decays over the stage's minutes (`schedule_over: minutes`). The chains of doc
 before that, with the cosine over --steps (140-190 steps of 32 per minute were measured on both cores of
 the 2-core machine): `--set schedule_over=steps` reproduces them. --last-set applies to the last stage only: with
 `distill_guidance=2 distill_base=noise` it distils classifier-free guidance from the stage before (its
-teacher is its `init_weights`) while it fine-tunes on the DAgger data.
+teacher is its `init_weights`) while it fine-tunes on the DAgger data. --tune-set applies to every
+fine-tune (each stage after the first), before --last-set: with `distill_guidance=1.5 distill_base=noise`
+every round distils from the round before, so the later rounds' drives come from a distilled policy.
 """
 
 from __future__ import annotations
@@ -88,6 +90,8 @@ def main() -> None:
                         help="each round also collects its drives' node pairs (sim dagger --node-pairs) for the fine-tunes")
     parser.add_argument("--set", dest="overrides", nargs="*", default=[], metavar="KEY=VALUE",
                         help="more training config overrides, for every stage")
+    parser.add_argument("--tune-set", dest="tune_overrides", nargs="*", default=[], metavar="KEY=VALUE",
+                        help="training config overrides for every stage after the first (after --set)")
     parser.add_argument("--last-set", dest="last_overrides", nargs="*", default=[], metavar="KEY=VALUE",
                         help="training config overrides for the last stage only (after --set), e.g. "
                              "distill_guidance=2 distill_base=noise: guidance distillation from the stage before")
@@ -137,7 +141,7 @@ def main() -> None:
                 f"max_steps={args.steps[stage]}", f"max_minutes={args.minutes[stage]}", "progress_bar=false",
                 *args.overrides]
         if stage > 0:
-            keys.append(f"init_weights={out / f'train_{stage - 1}'}")
+            keys += [f"init_weights={out / f'train_{stage - 1}'}", *args.tune_overrides]
         if stage == stages - 1:
             keys += args.last_overrides
         launcher = ([str(bin_dir / "torchrun"), "--nproc_per_node", str(args.procs), "-m", "strnet.cli"]
