@@ -70,31 +70,33 @@ def training_loss(model: nn.Module, batch: dict, inputs: str, target: str) -> to
     return (error * keep).sum() / keep.sum().clamp(min=1)
 
 
-def distance_scores(model: nn.Module, loader: DataLoader, inputs: str) -> tuple[float, float]:
-    """R^2 and Spearman correlation of the predicted against the labelled distance."""
+def predict(model: nn.Module, loader: DataLoader, inputs: str) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """The model's outputs over `loader` in eval mode, and the labels they are scored against."""
     model.eval()
-    predictions, labels = [], []
+    outputs, labels = [], {key: [] for key in ("actions", "action_mask", "distance")}
     with torch.no_grad():
         for batch in loader:
-            predictions.append(model(stack(batch, inputs))[:, 0])
-            labels.append(batch["distance"].float())
+            outputs.append(model(stack(batch, inputs)))
+            for key, values in labels.items():
+                values.append(batch[key])
     model.train()
-    pred, label = torch.cat(predictions).numpy(), torch.cat(labels).numpy()
+    return torch.cat(outputs), {key: torch.cat(values) for key, values in labels.items()}
+
+
+def distance_scores(model: nn.Module, loader: DataLoader, inputs: str) -> tuple[float, float]:
+    """R^2 and Spearman correlation of the predicted against the labelled distance."""
+    outputs, labels = predict(model, loader, inputs)
+    pred, label = outputs[:, 0].numpy(), labels["distance"].float().numpy()
     r2 = 1 - ((pred - label) ** 2).mean() / label.var()
     return float(r2), float(spearmanr(pred, label).statistic)
 
 
 def end_point_r2(model: nn.Module, loader: DataLoader, inputs: str) -> tuple[float, float]:
-    model.eval()
-    predictions, labels = [], []
-    with torch.no_grad():
-        for batch in loader:
-            keep = batch["action_mask"] > 0
-            prediction = model(stack(batch, inputs)).view(len(keep), -1, 2)
-            predictions.append(prediction[keep][:, -1])
-            labels.append(batch["actions"][keep][:, -1, :2])
-    model.train()
-    pred, label = torch.cat(predictions), torch.cat(labels)
+    """R^2 of the predicted end point over the action samples, and of its lateral coordinate."""
+    outputs, labels = predict(model, loader, inputs)
+    keep = labels["action_mask"] > 0
+    pred = outputs.view(len(outputs), -1, 2)[keep][:, -1]
+    label = labels["actions"][keep][:, -1, :2]
     total = 1 - ((pred - label) ** 2).sum(-1).mean() / ((label - label.mean(0)) ** 2).sum(-1).mean()
     lateral = 1 - ((pred[:, 1] - label[:, 1]) ** 2).mean() / label[:, 1].var()
     return float(total), float(lateral)
@@ -128,6 +130,7 @@ def main() -> None:
     model = StackedRegressor(channels, outputs, args.trunk)
     optimiser = torch.optim.AdamW(model.parameters(), args.lr)
     loader = DataLoader(train, batch_size=args.batch_size, shuffle=True, generator=torch.Generator().manual_seed(args.seed))
+    size = "x".join(str(v) for v in config.sampling.image_size)
     start, step = time.time(), 0
     while step < args.steps:
         for batch in loader:
@@ -137,7 +140,6 @@ def main() -> None:
             optimiser.step()
             step += 1
             if step % 1000 == 0 or step == args.steps:
-                size = "x".join(str(v) for v in config.sampling.image_size)
                 if args.target == "distance":
                     r2, rho = distance_scores(model, test_loader, args.inputs)
                     scores = f"test distance R^2 {r2:.3f}, Spearman {rho:.3f}"
